@@ -1,3 +1,4 @@
 //! fmgpu: finger motion for gesturing characters, estimated from wrist motion.
+pub mod fsutil;
 pub mod mocap;
 pub mod rng;
