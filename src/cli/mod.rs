@@ -3,18 +3,30 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "fmgpu", version, about = "Finger motion estimation and synthesis from wrist motion")]
+#[command(
+    name = "fmgpu",
+    version,
+    about = "Finger motion estimation and synthesis from wrist motion"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Print the version.
+    Version,
+}
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result: anyhow::Result<()> = match cli.command {};
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Version => {
+            println!("fmgpu {}", env!("CARGO_PKG_VERSION"));
+            Ok(())
+        }
+    };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -129,7 +129,10 @@ fn push_number(out: &mut String, x: f32, options: &WriteOptions) {
             let start = out.len();
             let _ = write!(out, "{x:.d$}");
             if out[start..].contains('.') {
-                let trimmed = out[start..].trim_end_matches('0').trim_end_matches('.').len();
+                let trimmed = out[start..]
+                    .trim_end_matches('0')
+                    .trim_end_matches('.')
+                    .len();
                 out.truncate(start + trimmed);
             }
             if &out[start..] == "-0" {
