@@ -1,0 +1,9 @@
+//! Estimation (paper §4): the phase of each segment, the gesture type of the active ones,
+//! and the library segment whose finger motion fits it best.
+pub mod gesture_type;
+pub mod phase;
+pub mod stats;
+
+pub use gesture_type::{Scorer, TypeDecision, TypeModel};
+pub use phase::{PhaseDecision, PhaseModel, PhaseRule};
+pub use stats::FeatureRow;

@@ -1,0 +1,122 @@
+//! Small statistics the classifiers share: the feature row they see, quaternion means and
+//! geodesic angles, and standard deviations guarded against zero.
+use glam::Quat;
+
+/// The scalar wrist features, in a fixed order, and their names.
+pub const SCALAR_NAMES: [&str; 5] = [
+    "distance",
+    "speed",
+    "angular_speed",
+    "acceleration",
+    "angular_acceleration",
+];
+/// All six feature names as the paper lists them (D, O, V, AV, A, AA).
+pub const FEATURE_NAMES: [&str; 6] = [
+    "distance",
+    "orientation",
+    "speed",
+    "angular_speed",
+    "acceleration",
+    "angular_acceleration",
+];
+
+/// What a classifier sees of a segment: five scalar features and the mean orientation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FeatureRow {
+    /// In [`SCALAR_NAMES`] order.
+    pub scalars: [f32; 5],
+    /// Unit quaternion.
+    pub orientation: Quat,
+}
+
+/// Geodesic angle between two unit quaternions' rotations, radians in [0, π].
+pub fn angle_between(a: Quat, b: Quat) -> f32 {
+    // 4·atan2(|a − b|, |a + b|) after sign alignment: exact near 0, unlike 2·acos(|a·b|).
+    let b = if a.dot(b) < 0.0 { -b } else { b };
+    4.0 * (a - b).length().atan2((a + b).length())
+}
+
+/// The mean rotation of a set of unit quaternions: sign-aligned to a running reference
+/// and normalised, refined once against the first estimate so the result does not depend
+/// on which member came first. `None` for an empty set.
+pub fn mean_quat(quats: impl Iterator<Item = Quat> + Clone) -> Option<Quat> {
+    let mut reference = quats.clone().next()?;
+    for _ in 0..2 {
+        let sum = quats.clone().fold(glam::Vec4::ZERO, |acc, q| {
+            let v = glam::Vec4::from(q);
+            if v.dot(reference.into()) < 0.0 {
+                acc - v
+            } else {
+                acc + v
+            }
+        });
+        if sum.length_squared() < 1e-12 {
+            return Some(reference);
+        }
+        reference = Quat::from_vec4(sum.normalize());
+    }
+    Some(reference)
+}
+
+/// A standard deviation that never divides by zero: at least `floor`, and at least a
+/// millionth of the mean's size (a constant feature in a one-example class).
+pub fn guard_std(std: f32, mean: f32, floor: f32) -> f32 {
+    std.max(floor).max(1e-6 * mean.abs())
+}
+
+/// Mean and population standard deviation (two-pass).
+pub fn mean_std(values: impl Iterator<Item = f32> + Clone) -> (f32, f32, usize) {
+    let (sum, n) = values
+        .clone()
+        .fold((0.0f64, 0usize), |(s, n), v| (s + v as f64, n + 1));
+    if n == 0 {
+        return (0.0, 0.0, 0);
+    }
+    let mean = sum / n as f64;
+    let var = values.map(|v| (v as f64 - mean).powi(2)).sum::<f64>() / n as f64;
+    (mean as f32, var.sqrt() as f32, n)
+}
+
+/// Smallest σ for scalar features and for orientation (radians).
+pub const SCALAR_STD_FLOOR: f32 = 1e-6;
+pub const ANGLE_STD_FLOOR: f32 = 1e-3;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f32::consts::FRAC_PI_2;
+
+    #[test]
+    fn angle_ignores_quaternion_sign() {
+        let a = Quat::from_rotation_y(0.3);
+        let b = Quat::from_rotation_y(0.8);
+        assert!((angle_between(a, b) - 0.5).abs() < 1e-5);
+        assert!((angle_between(a, -b) - 0.5).abs() < 1e-5);
+        assert!(angle_between(a, a).abs() < 1e-6);
+    }
+
+    #[test]
+    fn mean_of_symmetric_rotations_is_the_middle_even_with_flipped_signs() {
+        let qs = [
+            Quat::from_rotation_z(FRAC_PI_2 - 0.2),
+            -Quat::from_rotation_z(FRAC_PI_2 + 0.2),
+        ];
+        let m = mean_quat(qs.iter().copied()).unwrap();
+        assert!(angle_between(m, Quat::from_rotation_z(FRAC_PI_2)) < 1e-4);
+        assert!(mean_quat(std::iter::empty()).is_none());
+    }
+
+    #[test]
+    fn mean_std_by_hand() {
+        let (m, s, n) = mean_std([2.0f32, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0].into_iter());
+        assert_eq!((m, s, n), (5.0, 2.0, 8));
+        assert_eq!(mean_std(std::iter::empty()), (0.0, 0.0, 0));
+    }
+
+    #[test]
+    fn guarded_std_is_never_zero() {
+        assert_eq!(guard_std(0.0, 0.0, 1e-6), 1e-6);
+        assert_eq!(guard_std(0.0, 1e3, 1e-6), 1e-3);
+        assert_eq!(guard_std(0.5, 1.0, 1e-6), 0.5);
+    }
+}
