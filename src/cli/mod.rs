@@ -1,4 +1,6 @@
 //! Command-line shell: argument parsing and one module per subcommand.
+pub mod bench_bvh;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -17,6 +19,8 @@ struct Cli {
 enum Command {
     /// Print the version.
     Version,
+    // TEMPORARY until the `fmgpu bench` dispatcher lands: moves to `fmgpu bench bvh`.
+    BenchBvh(bench_bvh::BenchBvhArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -26,6 +30,7 @@ pub fn main() -> ExitCode {
             println!("fmgpu {}", env!("CARGO_PKG_VERSION"));
             Ok(())
         }
+        Command::BenchBvh(args) => bench_bvh::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
