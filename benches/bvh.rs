@@ -23,7 +23,7 @@ fn parse(c: &mut Criterion) {
         ("lossless", WriteOptions::default()),
         ("6_decimals", WriteOptions { decimals: Some(6) }),
     ] {
-        let text = bvh_to_string(&bvh, &options);
+        let text = bvh_to_string(&bvh, &options).expect("valid bench data");
         match parse_bvh(text.as_bytes()) {
             Ok(parsed) if parsed.motion.values.len() == bvh.motion.values.len() => {}
             other => panic!("benchmark file does not parse back: {other:?}"),

@@ -6,10 +6,11 @@ use std::path::{Path, PathBuf};
 
 /// A write that failed, with the file it was meant for.
 #[derive(Debug, thiserror::Error)]
+// The cause is part of the message (not a `#[source]`), so it is printed once however the
+// error is displayed.
 #[error("cannot write {}: {source}", path.display())]
 pub struct WriteError {
     pub path: PathBuf,
-    #[source]
     pub source: io::Error,
 }
 

@@ -218,7 +218,8 @@ fn check_ok(b: &Bvh) -> Result<(), String> {
         return Err("non-finite motion value or bad frame time".into());
     }
     // Whatever the reader accepts, the writer can write and the reader read back unchanged.
-    let text = bvh_to_string(b, &WriteOptions::default());
+    let text = bvh_to_string(b, &WriteOptions::default())
+        .map_err(|e| format!("the reader accepted what the writer rejects: {e}"))?;
     match parse_bvh(text.as_bytes()) {
         Ok(again) if again == *b => Ok(()),
         Ok(_) => Err("write → read changed the capture".into()),
@@ -439,11 +440,15 @@ fn mutated_bvh_gives_ok_or_a_typed_error_never_a_panic() {
         ("zero frames", ZERO_FRAMES.as_bytes().to_vec()),
         (
             "51 joints, 4 frames",
-            bvh_to_string(&big, &WriteOptions::default()).into_bytes(),
+            bvh_to_string(&big, &WriteOptions::default())
+                .unwrap()
+                .into_bytes(),
         ),
         (
             "51 joints, 60 frames, 4 decimals",
-            bvh_to_string(&longer, &WriteOptions { decimals: Some(4) }).into_bytes(),
+            bvh_to_string(&longer, &WriteOptions { decimals: Some(4) })
+                .unwrap()
+                .into_bytes(),
         ),
     ];
     for (name, text) in &seeds {

@@ -162,7 +162,7 @@ fn lossless_round_trip_is_exact_for_all_six_rotation_orders_and_mixed_channels()
         motion: motion_for(&skeleton, 40, &mut rng),
         skeleton,
     };
-    let text = bvh_to_string(&original, &WriteOptions::default());
+    let text = bvh_to_string(&original, &WriteOptions::default()).unwrap();
     let back = reparse(&text);
     assert_identical(&back, &original);
     // The structure the test means to cover is really there after the trip.
@@ -179,7 +179,10 @@ fn lossless_round_trip_is_exact_for_all_six_rotation_orders_and_mixed_channels()
     assert_eq!(joints.iter().filter(|j| j.end_site.is_some()).count(), 2);
     assert_eq!(joints.iter().filter(|j| j.parent.is_none()).count(), 2);
     // Writing what was read gives the same text again.
-    assert_eq!(bvh_to_string(&back, &WriteOptions::default()), text);
+    assert_eq!(
+        bvh_to_string(&back, &WriteOptions::default()).unwrap(),
+        text
+    );
 }
 
 #[test]
@@ -194,7 +197,7 @@ fn fixed_decimals_round_trip_within_the_rounding_they_imply() {
         let options = WriteOptions {
             decimals: Some(decimals),
         };
-        let text = bvh_to_string(&original, &options);
+        let text = bvh_to_string(&original, &options).unwrap();
         let back = reparse(&text);
         // Printing to d decimals moves a value by at most half a unit in the last place
         // (Rust formats exactly); reading back moves it by at most half an f32 ulp, 2^-24
@@ -237,7 +240,11 @@ fn fixed_decimals_round_trip_within_the_rounding_they_imply() {
         // The frame time is always written exactly.
         assert_eq!(back.motion.frame_time, original.motion.frame_time);
         // Rounded text reads back to values that print to the same text.
-        assert_eq!(bvh_to_string(&back, &options), text, "{decimals} decimals");
+        assert_eq!(
+            bvh_to_string(&back, &options).unwrap(),
+            text,
+            "{decimals} decimals"
+        );
     }
 }
 
@@ -248,7 +255,7 @@ fn six_decimals_keep_motion_values_to_1e5_relative() {
         motion: random_motion(&skeleton, 100, 3),
         skeleton,
     };
-    let text = bvh_to_string(&original, &WriteOptions { decimals: Some(6) });
+    let text = bvh_to_string(&original, &WriteOptions { decimals: Some(6) }).unwrap();
     let back = reparse(&text);
     for (&got, &want) in back.motion.values.iter().zip(&original.motion.values) {
         let err = (got - want).abs();
@@ -288,7 +295,7 @@ fn a_chain_at_the_depth_limit_round_trips() {
         motion: motion_for(&skeleton, 2, &mut rng),
         skeleton,
     };
-    let back = reparse(&bvh_to_string(&original, &WriteOptions::default()));
+    let back = reparse(&bvh_to_string(&original, &WriteOptions::default()).unwrap());
     assert_identical(&back, &original);
 }
 
@@ -305,7 +312,7 @@ fn zero_frames_round_trip() {
         skeleton,
     };
     assert_identical(
-        &reparse(&bvh_to_string(&original, &WriteOptions::default())),
+        &reparse(&bvh_to_string(&original, &WriteOptions::default()).unwrap()),
         &original,
     );
 }

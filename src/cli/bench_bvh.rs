@@ -52,7 +52,7 @@ pub fn run(args: &BenchBvhArgs) -> Result<()> {
     let skeleton = skeleton_51();
     let motion = random_motion(&skeleton, args.frames, 1);
     let bvh = Bvh { skeleton, motion };
-    let text = bvh_to_string(&bvh, &WriteOptions::default());
+    let text = bvh_to_string(&bvh, &WriteOptions::default())?;
     // A parser that skipped work would show here, not as a fine figure.
     ensure!(
         parse_bvh(text.as_bytes())? == bvh,

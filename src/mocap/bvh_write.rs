@@ -1,6 +1,6 @@
 //! BVH output: the hierarchy with each joint's channels in its own order, then the frames.
 //! Files are written atomically (see `fsutil::atomic_write`).
-use super::skeleton::{Bvh, Skeleton};
+use super::skeleton::{Bvh, InvalidBvh, Skeleton};
 use crate::fsutil::{atomic_write, WriteError};
 use glam::Vec3;
 use std::fmt::Write as _;
@@ -15,13 +15,14 @@ pub struct WriteOptions {
     pub decimals: Option<usize>,
 }
 
-/// Writes `bvh` to `path` atomically.
+/// Writes `bvh` to `path` atomically; invalid data (see [`Bvh::validate`]) writes nothing.
 pub fn write_bvh(path: &Path, bvh: &Bvh, options: &WriteOptions) -> Result<(), WriteError> {
     atomic_write(path, |w| write_bvh_to(w, bvh, options))
 }
 
 /// The BVH text of `bvh`.
-pub fn bvh_to_string(bvh: &Bvh, options: &WriteOptions) -> String {
+pub fn bvh_to_string(bvh: &Bvh, options: &WriteOptions) -> Result<String, InvalidBvh> {
+    bvh.validate()?;
     let mut out = String::new();
     write_hierarchy(&mut out, &bvh.skeleton, options);
     write_motion_header(&mut out, bvh);
@@ -29,11 +30,13 @@ pub fn bvh_to_string(bvh: &Bvh, options: &WriteOptions) -> String {
     for f in 0..bvh.motion.num_frames {
         write_frame(&mut out, &bvh.motion.values[f * n..(f + 1) * n], options);
     }
-    out
+    Ok(out)
 }
 
 /// Streams the BVH text of `bvh` into `w`, one frame at a time.
 pub fn write_bvh_to(w: &mut impl Write, bvh: &Bvh, options: &WriteOptions) -> io::Result<()> {
+    bvh.validate()
+        .map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e))?;
     let mut text = String::new();
     write_hierarchy(&mut text, &bvh.skeleton, options);
     write_motion_header(&mut text, bvh);
@@ -52,7 +55,7 @@ fn write_hierarchy(out: &mut String, skeleton: &Skeleton, options: &WriteOptions
     // Children lists once, so writing stays linear in the number of joints.
     let mut children = vec![Vec::new(); skeleton.joints.len()];
     for (i, j) in skeleton.joints.iter().enumerate() {
-        if let Some(p) = j.parent.filter(|&p| p < i) {
+        if let Some(p) = j.parent {
             children[p].push(i);
         }
     }
@@ -146,6 +149,52 @@ fn push_number(out: &mut String, x: f32, options: &WriteOptions) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mocap::{Channel, Joint, Motion};
+
+    fn one_joint(values: Vec<f32>, frames: usize) -> Bvh {
+        Bvh {
+            skeleton: Skeleton {
+                joints: vec![Joint {
+                    name: "Hips".into(),
+                    parent: None,
+                    offset: Vec3::ZERO,
+                    channels: vec![Channel::Xposition, Channel::Zrotation],
+                    first_channel: 0,
+                    end_site: None,
+                }],
+            },
+            motion: Motion {
+                frame_time: 1.0 / 30.0,
+                num_frames: frames,
+                channels_per_frame: 2,
+                values,
+            },
+        }
+    }
+
+    #[test]
+    fn invalid_data_is_refused_and_writes_no_file() {
+        let short = one_joint(vec![1.0, 2.0, 3.0], 2);
+        let err = bvh_to_string(&short, &WriteOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("3 values for 2 frames"), "{err}");
+        let nan = one_joint(vec![1.0, f32::NAN], 1);
+        assert!(bvh_to_string(&nan, &WriteOptions::default()).is_err());
+        let mut bad_name = one_joint(vec![1.0, 2.0], 1);
+        bad_name.skeleton.joints[0].name = "Hips {".into();
+        assert!(bvh_to_string(&bad_name, &WriteOptions::default()).is_err());
+
+        let dir = std::env::temp_dir().join(format!("fmgpu-bvhw-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bad.bvh");
+        assert!(write_bvh(&path, &short, &WriteOptions::default()).is_err());
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0);
+        let ok = one_joint(vec![1.0, 2.0], 1);
+        write_bvh(&path, &ok, &WriteOptions::default()).unwrap();
+        assert!(std::fs::read_to_string(&path)
+            .unwrap()
+            .contains("CHANNELS 2 Xposition Zrotation"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn decimals_trim_zeros_and_negative_zero() {

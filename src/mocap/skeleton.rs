@@ -138,3 +138,80 @@ pub struct Bvh {
     pub skeleton: Skeleton,
     pub motion: Motion,
 }
+
+/// A `Bvh` value that cannot be written as a file that reads back the same.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("invalid BVH data: {0}")]
+pub struct InvalidBvh(pub String);
+
+impl Bvh {
+    /// Checks what the writer relies on: consistent channel bookkeeping, parents before
+    /// children, names that survive a round trip, finite values, and a frame time.
+    pub fn validate(&self) -> Result<(), InvalidBvh> {
+        let bad = |msg: String| Err(InvalidBvh(msg));
+        let mut channel = 0;
+        let mut depth = vec![0usize; self.skeleton.joints.len()];
+        for (i, j) in self.skeleton.joints.iter().enumerate() {
+            let name_ok = !j.name.is_empty()
+                && j.name.trim() == j.name
+                && !j.name.contains(['{', '}', '\n', '\r']);
+            if !name_ok {
+                return bad(format!(
+                    "joint {i} has the name {:?}, which BVH cannot hold",
+                    j.name
+                ));
+            }
+            if j.parent.is_some_and(|p| p >= i) {
+                return bad(format!("joint {:?} comes before its parent", j.name));
+            }
+            depth[i] = j.parent.map_or(1, |p| depth[p] + 1);
+            if depth[i] > super::bvh::MAX_DEPTH {
+                return bad(format!(
+                    "joint {:?} is nested deeper than BVH readers accept",
+                    j.name
+                ));
+            }
+            if j.first_channel != channel {
+                return bad(format!(
+                    "joint {:?} starts at channel {} but the joints before it have {channel}",
+                    j.name, j.first_channel
+                ));
+            }
+            channel += j.channels.len();
+            let finite = j.offset.is_finite() && j.end_site.is_none_or(|e| e.is_finite());
+            if !finite {
+                return bad(format!("joint {:?} has a non-finite offset", j.name));
+            }
+        }
+        let m = &self.motion;
+        if m.channels_per_frame != channel {
+            return bad(format!(
+                "the motion has {} channels per frame but the joints have {channel}",
+                m.channels_per_frame
+            ));
+        }
+        if Some(m.values.len()) != m.num_frames.checked_mul(m.channels_per_frame) {
+            return bad(format!(
+                "{} values for {} frames of {} channels",
+                m.values.len(),
+                m.num_frames,
+                m.channels_per_frame
+            ));
+        }
+        if !(m.frame_time.is_finite() && m.frame_time >= 0.0) {
+            return bad(format!(
+                "frame time {} is not a finite duration",
+                m.frame_time
+            ));
+        }
+        if let Some(k) = m.values.iter().position(|v| !v.is_finite()) {
+            return bad(format!(
+                "frame {} channel {} holds {}",
+                k / m.channels_per_frame.max(1),
+                k % m.channels_per_frame.max(1),
+                m.values[k]
+            ));
+        }
+        Ok(())
+    }
+}
