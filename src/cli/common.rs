@@ -1,0 +1,97 @@
+//! Arguments and helpers several subcommands share: input file lists, hand selection,
+//! label sources, and the progress bar.
+use anyhow::{bail, Context};
+use clap::{Args, ValueEnum};
+use fmgpu::library::build::LabelSource;
+use fmgpu::mocap::hand::HandSide;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+
+/// Which hands to work on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum HandArg {
+    Left,
+    Right,
+    Both,
+}
+
+impl HandArg {
+    pub fn sides(self) -> Vec<HandSide> {
+        match self {
+            HandArg::Left => vec![HandSide::Left],
+            HandArg::Right => vec![HandSide::Right],
+            HandArg::Both => HandSide::ALL.to_vec(),
+        }
+    }
+}
+
+/// `--labels FILE | --label-regex RE`.
+#[derive(Args, Debug, Clone)]
+pub struct LabelArgs {
+    /// CSV of `file,label` rows (file matched by path as given, path relative to the CSV,
+    /// or file name).
+    #[arg(long, value_name = "FILE", conflicts_with = "label_regex")]
+    pub labels: Option<PathBuf>,
+    /// Regular expression on file names; its first capture group is the label.
+    #[arg(long, value_name = "RE")]
+    pub label_regex: Option<String>,
+}
+
+impl LabelArgs {
+    pub fn source(&self) -> anyhow::Result<LabelSource> {
+        Ok(match (&self.labels, &self.label_regex) {
+            (Some(p), _) => LabelSource::from_csv(p)?,
+            (None, Some(re)) => LabelSource::from_regex(re)?,
+            (None, None) => LabelSource::None,
+        })
+    }
+}
+
+/// The BVH files named by `inputs`: files as given, folders searched recursively for
+/// `*.bvh` (sorted, so runs are reproducible).
+pub fn collect_inputs(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            walk(p, &mut out).with_context(|| format!("reading folder {}", p.display()))?;
+        } else if p.exists() {
+            out.push(p.clone());
+        } else {
+            bail!("{}: no such file or folder", p.display());
+        }
+    }
+    if out.is_empty() {
+        bail!("no .bvh files found in the inputs given");
+    }
+    Ok(out)
+}
+
+fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .map(|e| e.map(|e| e.path()))
+        .collect::<Result<_, _>>()?;
+    entries.sort();
+    for p in entries {
+        if p.is_dir() {
+            walk(&p, out)?;
+        } else if p
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("bvh"))
+        {
+            out.push(p);
+        }
+    }
+    Ok(())
+}
+
+/// A progress bar on stderr for `total` files (hidden when stderr is not a terminal).
+pub fn progress_bar(total: usize, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(total as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} {elapsed_precise}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}

@@ -1,0 +1,207 @@
+//! `fmgpu estimate`: phase, gesture type and the retrieved library segment for every
+//! segment of an input's hands.
+use super::common::HandArg;
+use super::Globals;
+use anyhow::{bail, Context};
+use clap::Args;
+use fmgpu::engine::Backend;
+use fmgpu::estimate::model::ScorerChoice;
+use fmgpu::estimate::phase::PhaseRule;
+use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
+use fmgpu::library::build::find_hands;
+use fmgpu::library::Library;
+use fmgpu::mocap::read_bvh;
+use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions};
+use serde::Serialize;
+use std::path::PathBuf;
+
+#[derive(Args)]
+#[command(
+    about = "Estimate each wrist segment's phase, gesture type and best library match",
+    after_help = "Examples:\n  fmgpu estimate take.bvh --library gestures.fmlib\n  fmgpu estimate take.bvh --library gestures.fmlib --hand right --json\n  fmgpu estimate take.bvh --library gestures.fmlib --method joerg2012"
+)]
+pub struct EstimateArgs {
+    /// Body motion to estimate fingers for (its own finger joints, if any, are ignored).
+    input: PathBuf,
+    /// Library built by `fmgpu index`.
+    #[arg(long, value_name = "LIB.fmlib")]
+    library: PathBuf,
+    #[arg(long, value_enum, default_value = "both")]
+    hand: HandArg,
+    /// mousas (the paper), flat (retrieval over the whole library), joerg2012 (baseline).
+    #[arg(long, default_value = "mousas", value_parser = parse_method)]
+    method: Method,
+    /// Gesture-type scorer: auto (best leave-one-out on the library), printed, gaussian,
+    /// pooled or knn.
+    #[arg(long, default_value = "auto", value_parser = parse_scorer)]
+    scorer: ScorerChoice,
+    /// How Eq. 1 combines the distance and orientation tests: sum, or, and.
+    #[arg(long, default_value = "sum", value_parser = parse_rule)]
+    phase_rule: PhaseRule,
+    /// Blend the k best retrievals (1 = the single best).
+    #[arg(long, default_value_t = 1)]
+    blend: usize,
+    /// Joint mapping (JSON or TOML) instead of detection by joint names.
+    #[arg(long, value_name = "FILE")]
+    hand_map: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_method(s: &str) -> Result<Method, String> {
+    Method::parse(s).ok_or_else(|| format!("unknown method {s:?}: mousas, flat or joerg2012"))
+}
+fn parse_scorer(s: &str) -> Result<ScorerChoice, String> {
+    ScorerChoice::parse(s)
+        .ok_or_else(|| format!("unknown scorer {s:?}: auto, printed, gaussian, pooled or knn"))
+}
+fn parse_rule(s: &str) -> Result<PhaseRule, String> {
+    PhaseRule::parse(s).ok_or_else(|| format!("unknown phase rule {s:?}: sum, or or and"))
+}
+
+#[derive(Serialize)]
+struct SegmentOut {
+    start: usize,
+    end: usize,
+    phase: Option<&'static str>,
+    phase_margin: Option<f32>,
+    gesture: Option<String>,
+    gesture_margin: Option<f32>,
+    runner_up: Option<String>,
+    library_source: Option<String>,
+    library_frames: Option<(u32, u32)>,
+    library_label: Option<String>,
+    library_phase: Option<&'static str>,
+    dtw_distance: Option<f32>,
+}
+
+#[derive(Serialize)]
+struct HandOut {
+    hand: &'static str,
+    method: &'static str,
+    scorer: Option<&'static str>,
+    segments: Vec<SegmentOut>,
+}
+
+pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
+    let library = Library::load(&args.library)?;
+    let analysis: AnalysisOptions = serde_json::from_value(library.build.analysis.clone())
+        .with_context(|| format!("{}: unreadable analysis settings", args.library.display()))?;
+    let bvh = read_bvh(&args.input)?;
+    let hands = find_hands(&bvh.skeleton, args.hand_map.as_deref())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.input.display()))?;
+    let backend = super::open_backend(globals.backend)?;
+    let mut options = EstimateOptions {
+        method: args.method,
+        blend: args.blend.max(1),
+        ..Default::default()
+    };
+    options.model.scorer = args.scorer;
+    options.model.phase_rule = args.phase_rule;
+    let mut out = Vec::new();
+    for side in args.hand.sides() {
+        let Some(map) = hands.get(side) else {
+            if args.hand != HandArg::Both {
+                bail!("{}: no {side} hand found", args.input.display());
+            }
+            continue;
+        };
+        let take = analyze_hand(&bvh, map, &analysis);
+        let features = take_features(&backend, &[&take])?.remove(0);
+        let estimator = Estimator::new(&backend, &library, side, options)
+            .with_context(|| format!("fitting the {side}-hand library"))?;
+        let estimates = estimator.estimate(&take, &features)?;
+        let segments = estimates
+            .iter()
+            .map(|e| {
+                let best = e.retrieved.first();
+                let seg = best.map(|b| &library.segments[b.segment as usize]);
+                SegmentOut {
+                    start: e.start,
+                    end: e.end,
+                    phase: e.decision.map(|d| d.phase.phase.name()),
+                    phase_margin: e.decision.map(|d| d.phase.margin),
+                    gesture: e
+                        .decision
+                        .and_then(|d| d.gesture)
+                        .map(|g| library.labels[g.label as usize].clone()),
+                    gesture_margin: e.decision.and_then(|d| d.gesture).map(|g| g.margin),
+                    runner_up: e
+                        .decision
+                        .and_then(|d| d.gesture)
+                        .and_then(|g| g.runner_up)
+                        .map(|l| library.labels[l as usize].clone()),
+                    library_source: seg.map(|s| library.sources[s.source as usize].clone()),
+                    library_frames: seg.map(|s| (s.start, s.end)),
+                    library_label: best
+                        .and_then(|b| library.label_of(b.segment as usize))
+                        .map(str::to_string),
+                    library_phase: seg.map(|s| s.phase.name()),
+                    dtw_distance: best.map(|b| b.distance),
+                }
+            })
+            .collect();
+        out.push(HandOut {
+            hand: side.name(),
+            method: args.method.name(),
+            scorer: estimator.model.as_ref().map(|m| m.scorer.name()),
+            segments,
+        });
+    }
+    if out.is_empty() {
+        bail!("{}: no hands to estimate", args.input.display());
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!(
+        "{} ({} frames) against {} ({} segments), {} backend",
+        args.input.display(),
+        bvh.motion.num_frames,
+        args.library.display(),
+        library.len(),
+        backend.name()
+    );
+    for h in &out {
+        println!(
+            "\n{} hand, method {}{}",
+            h.hand,
+            h.method,
+            h.scorer.map(|s| format!(", scorer {s}")).unwrap_or_default()
+        );
+        println!(
+            "  {:>11}  {:<8} {:>7}  {:<18} {:>7}  {:<40} {:>8}",
+            "frames", "phase", "margin", "gesture", "margin", "library segment", "DTW"
+        );
+        for s in &h.segments {
+            let src = s
+                .library_source
+                .as_deref()
+                .map(|p| {
+                    let name = std::path::Path::new(p)
+                        .file_name()
+                        .map_or(p.into(), |n| n.to_string_lossy().into_owned());
+                    let (a, b) = s.library_frames.unwrap_or_default();
+                    format!("{name} {a}-{b}")
+                })
+                .unwrap_or_else(|| "-".into());
+            println!(
+                "  {:>5}-{:<5}  {:<8} {:>7}  {:<18} {:>7}  {:<40} {:>8}",
+                s.start,
+                s.end,
+                s.phase.unwrap_or(s.library_phase.unwrap_or("-")),
+                s.phase_margin.map_or("-".into(), |m| format!("{m:.2}")),
+                s.gesture
+                    .clone()
+                    .or_else(|| s.library_label.clone())
+                    .unwrap_or_else(|| "-".into()),
+                s.gesture_margin.map_or("-".into(), |m| format!("{m:.2}")),
+                src,
+                s.dtw_distance.map_or("-".into(), |d| format!("{d:.4}")),
+            );
+        }
+    }
+    Ok(())
+}

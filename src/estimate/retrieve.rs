@@ -1,0 +1,224 @@
+//! Segment retrieval (paper §4.3, Eq. 10): the library segments whose wrist-orientation
+//! trajectories are nearest the input's under DTW, and the input-aligned finger motion they
+//! give: the warping path maps each input frame to a retrieved frame, and the k best
+//! retrievals may be blended, weighted by their distances.
+use crate::engine::{
+    Backend, DtwOptions, FrameCost, Neighbor, ReferenceSet, Result as EngineResult, Trajectories,
+};
+use crate::library::{Library, LibraryError};
+use glam::{Quat, Vec4};
+
+/// The DTW the method retrieves with: quaternion frame cost (q and −q are one rotation),
+/// normalised by the query length as Eq. 10 does, no band.
+pub fn retrieval_dtw() -> DtwOptions {
+    DtwOptions::new()
+        .cost(FrameCost::Quaternion)
+        .normalize(true)
+}
+
+/// Wrist-orientation trajectories of library segments, in the order given.
+pub fn orientation_set(library: &Library, segments: &[u32]) -> EngineResult<Trajectories> {
+    let mut t = Trajectories::new(4)?;
+    for &s in segments {
+        t.push_quats(library.orientations(s as usize))?;
+    }
+    Ok(t)
+}
+
+/// A candidate set resident on the backend: the library indices and their uploaded
+/// orientation trajectories (uploaded once, searched by many queries).
+pub struct ResidentSet<B: Backend> {
+    pub members: Vec<u32>,
+    pub refs: B::Refs,
+}
+
+impl<B: Backend> ResidentSet<B> {
+    /// Uploads the orientation trajectories of `members` (library indices, any order).
+    pub fn upload(backend: &B, library: &Library, members: &[u32]) -> EngineResult<Self> {
+        let mut members = members.to_vec();
+        members.sort_unstable();
+        members.dedup();
+        let refs = backend.upload(&orientation_set(library, &members)?)?;
+        Ok(ResidentSet { members, refs })
+    }
+
+    /// The `k` nearest members of each query (library indices, nearest first).
+    pub fn nearest(
+        &self,
+        backend: &B,
+        queries: &Trajectories,
+        k: usize,
+    ) -> EngineResult<Vec<Vec<Neighbor>>> {
+        if self.refs.is_empty() {
+            return Ok(vec![Vec::new(); queries.len()]);
+        }
+        let top = backend.top_k(queries, &self.refs, k, &retrieval_dtw())?;
+        Ok(top
+            .neighbors
+            .into_iter()
+            .map(|row| {
+                row.into_iter()
+                    .map(|n| Neighbor {
+                        index: self.members[n.index as usize],
+                        distance: n.distance,
+                    })
+                    .collect()
+            })
+            .collect())
+    }
+}
+
+/// For each query frame, the reference frame the warping path maps it to: the middle of
+/// the run of reference frames matched to it (a path may hold several per query frame).
+pub fn frame_map(cells: &[(u32, u32)], query_frames: usize) -> Vec<usize> {
+    let mut first = vec![usize::MAX; query_frames];
+    let mut last = vec![0usize; query_frames];
+    for &(q, r) in cells {
+        let (q, r) = (q as usize, r as usize);
+        if q < query_frames {
+            first[q] = first[q].min(r);
+            last[q] = last[q].max(r);
+        }
+    }
+    // A valid path covers every query frame; keep a gap-free map even if one did not.
+    let mut prev = 0;
+    (0..query_frames)
+        .map(|q| {
+            if first[q] == usize::MAX {
+                prev
+            } else {
+                prev = (first[q] + last[q]) / 2;
+                prev
+            }
+        })
+        .collect()
+}
+
+/// Blend weights of retrievals from their distances: inverse distance, normalised; an
+/// exact match (distance 0) takes all the weight.
+pub fn blend_weights(distances: &[f32]) -> Vec<f32> {
+    if let Some(i) = distances.iter().position(|&d| d <= 0.0) {
+        return (0..distances.len())
+            .map(|j| if j == i { 1.0 } else { 0.0 })
+            .collect();
+    }
+    let inv: Vec<f32> = distances.iter().map(|&d| 1.0 / d).collect();
+    let total: f32 = inv.iter().sum();
+    inv.iter().map(|w| w / total).collect()
+}
+
+/// One retrieved segment, mapped onto the query: which library segment, its weight in the
+/// blend, and for every query frame the library frame (within the segment) it shows.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AlignedRetrieval {
+    pub segment: u32,
+    pub distance: f32,
+    pub weight: f32,
+    pub frames: Vec<usize>,
+}
+
+/// Warping paths of every query against its retrieved segments, turned into frame maps.
+/// `set` must hold every retrieved segment (members are sorted library indices).
+pub fn align<B: Backend>(
+    backend: &B,
+    set: &ResidentSet<B>,
+    queries: &Trajectories,
+    retrieved: &[Vec<Neighbor>],
+) -> EngineResult<Vec<Vec<AlignedRetrieval>>> {
+    let mut pairs = Vec::new();
+    for (q, row) in retrieved.iter().enumerate() {
+        for n in row {
+            let r = set.members.binary_search(&n.index).map_err(|_| {
+                crate::engine::InputError::OutOfRange {
+                    what: "retrieved segment (not in the resident set)",
+                    index: n.index as usize,
+                    len: set.members.len(),
+                }
+            })?;
+            pairs.push((q as u32, r as u32));
+        }
+    }
+    let mut paths = backend
+        .warping_paths(queries, &set.refs, &pairs, &retrieval_dtw())?
+        .into_iter();
+    Ok(retrieved
+        .iter()
+        .enumerate()
+        .map(|(q, row)| {
+            let weights = blend_weights(&row.iter().map(|n| n.distance).collect::<Vec<_>>());
+            row.iter()
+                .zip(weights)
+                .zip(paths.by_ref())
+                .map(|((n, w), p)| AlignedRetrieval {
+                    segment: n.index,
+                    distance: n.distance,
+                    weight: w,
+                    frames: frame_map(&p.cells, queries.frames_of(q)),
+                })
+                .collect()
+        })
+        .collect())
+}
+
+/// The finger motion the aligned retrievals give the query, `frames × joints` local
+/// rotations in the layout of `target_layout` (a library layout index; joints the source
+/// hand lacks stay at identity). Each joint is the weighted, sign-aligned mean of the
+/// retrievals' rotations at the mapped frames.
+pub fn blended_fingers(
+    library: &Library,
+    aligned: &[AlignedRetrieval],
+    target_layout: &crate::motion::fingers::HandLayout,
+) -> Result<Vec<Quat>, LibraryError> {
+    let frames = aligned.first().map_or(0, |a| a.frames.len());
+    let joints = target_layout.joints.len();
+    let mut acc = vec![Vec4::ZERO; frames * joints];
+    for a in aligned {
+        let seg = &library.segments[a.segment as usize];
+        let layout = &library.layouts[seg.layout as usize];
+        let map = target_layout.correspondence(layout);
+        let src = library.fingers(a.segment as usize)?;
+        let src_joints = layout.joints.len();
+        for (t, &f) in a.frames.iter().enumerate() {
+            for (j, m) in map.iter().enumerate() {
+                let Some(sj) = *m else { continue };
+                let q = Vec4::from(src[f * src_joints + sj]);
+                let slot = &mut acc[t * joints + j];
+                // Align signs with what is accumulated so far: q and −q are one rotation.
+                let q = if slot.dot(q) < 0.0 { -q } else { q };
+                *slot += q * a.weight;
+            }
+        }
+    }
+    Ok(acc
+        .into_iter()
+        .map(|v| {
+            if v.length_squared() > 1e-12 {
+                Quat::from_vec4(v.normalize())
+            } else {
+                Quat::IDENTITY
+            }
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_map_takes_the_middle_of_each_run() {
+        // Query frame 0 ↔ ref 0..=2, 1 ↔ 3, 2 ↔ 3, 3 ↔ 4..=5.
+        let cells = [(0, 0), (0, 1), (0, 2), (1, 3), (2, 3), (3, 4), (3, 5)];
+        assert_eq!(frame_map(&cells, 4), vec![1, 3, 3, 4]);
+    }
+
+    #[test]
+    fn weights_are_inverse_distance_and_exact_matches_win() {
+        let w = blend_weights(&[1.0, 2.0, 4.0]);
+        let expect = [4.0 / 7.0, 2.0 / 7.0, 1.0 / 7.0];
+        for (a, b) in w.iter().zip(expect) {
+            assert!((a - b).abs() < 1e-6, "{w:?}");
+        }
+        assert_eq!(blend_weights(&[0.5, 0.0, 1.0]), vec![0.0, 1.0, 0.0]);
+    }
+}

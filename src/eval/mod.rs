@@ -1,0 +1,5 @@
+//! Evaluation: leave-one-out cross-validation of the method and its baselines on a
+//! labelled library.
+pub mod cv;
+
+pub use cv::{cross_validate, CvMode, EvalOptions, EvalReport, MethodReport};

@@ -1,0 +1,279 @@
+//! Building a library from capture files: read each take, find its hands, analyse each
+//! hand (wrist trajectory, segments, finger rotations), compute every segment's features
+//! in one backend batch, and collect it all. A bad file is reported and skipped; the good
+//! ones are kept.
+use super::{BuildInfo, Library};
+use crate::engine::{Backend, EngineError};
+use crate::mocap::hand::{detect_hands, load_hand_map, HandSide, Hands};
+use crate::mocap::read_bvh;
+use crate::motion::analysis::{analyze_hand, take_features, AnalysisOptions, HandTake};
+use rayon::prelude::*;
+use regex::Regex;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Where gesture labels come from.
+#[derive(Clone, Debug)]
+pub enum LabelSource {
+    /// No labels (a library for retrieval only cannot estimate gesture types).
+    None,
+    /// `file,label` rows; `file` is matched against an input's path as given, its path
+    /// relative to the CSV's folder, or its file name.
+    Csv { path: PathBuf, rows: HashMap<String, String> },
+    /// The first capture group of a regular expression on the file name.
+    Regex(Regex),
+}
+
+/// A labels file or expression that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum LabelError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}, line {line}: {detail}", path.display())]
+    Csv {
+        path: PathBuf,
+        line: usize,
+        detail: String,
+    },
+    #[error("--label-regex {pattern:?}: {detail}")]
+    Regex { pattern: String, detail: String },
+}
+
+impl LabelSource {
+    /// Reads a `file,label` CSV (a header line `file,label` is allowed; blank lines and
+    /// lines starting with `#` are skipped).
+    pub fn from_csv(path: &Path) -> Result<LabelSource, LabelError> {
+        let text = std::fs::read_to_string(path).map_err(|source| LabelError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut rows = HashMap::new();
+        for (i, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let err = |detail: String| LabelError::Csv {
+                path: path.to_path_buf(),
+                line: i + 1,
+                detail,
+            };
+            let mut cols = line.split(',').map(str::trim);
+            let (Some(file), Some(label)) = (cols.next(), cols.next()) else {
+                return Err(err(format!("expected `file,label`, found {line:?}")));
+            };
+            if i == 0 && file.eq_ignore_ascii_case("file") && label.eq_ignore_ascii_case("label")
+            {
+                continue;
+            }
+            if file.is_empty() || label.is_empty() {
+                return Err(err("empty file or label".into()));
+            }
+            if let Some(old) = rows.insert(file.to_string(), label.to_string()) {
+                if old != label {
+                    return Err(err(format!("{file} is labelled both {old:?} and {label:?}")));
+                }
+            }
+        }
+        Ok(LabelSource::Csv {
+            path: path.to_path_buf(),
+            rows,
+        })
+    }
+
+    /// A regular expression whose first capture group is the label.
+    pub fn from_regex(pattern: &str) -> Result<LabelSource, LabelError> {
+        let re = Regex::new(pattern).map_err(|e| LabelError::Regex {
+            pattern: pattern.into(),
+            detail: e.to_string(),
+        })?;
+        if re.captures_len() < 2 {
+            return Err(LabelError::Regex {
+                pattern: pattern.into(),
+                detail: "it needs a capture group, e.g. '^([a-z_]+)_\\d+'".into(),
+            });
+        }
+        Ok(LabelSource::Regex(re))
+    }
+
+    /// The label of an input file, if the source gives one.
+    pub fn label_for(&self, input: &Path) -> Option<String> {
+        let name = input.file_name()?.to_string_lossy().into_owned();
+        match self {
+            LabelSource::None => None,
+            LabelSource::Regex(re) => re
+                .captures(&name)
+                .and_then(|c| c.get(1))
+                .map(|m| m.as_str().to_string()),
+            LabelSource::Csv { path, rows } => {
+                let given = input.to_string_lossy().replace('\\', "/");
+                let relative = path
+                    .parent()
+                    .and_then(|dir| input.strip_prefix(dir).ok())
+                    .map(|p| p.to_string_lossy().replace('\\', "/"));
+                rows.get(given.as_str())
+                    .or_else(|| relative.and_then(|r| rows.get(r.as_str())))
+                    .or_else(|| rows.get(name.as_str()))
+                    .cloned()
+            }
+        }
+    }
+}
+
+/// How a library is built.
+#[derive(Clone, Debug, Default)]
+pub struct BuildOptions {
+    pub analysis: AnalysisOptions,
+    /// A `--hand-map` file, used instead of detection for every input.
+    pub hand_map: Option<PathBuf>,
+    /// Hands to index (both when empty).
+    pub sides: Vec<HandSide>,
+}
+
+/// What happened to each input.
+#[derive(Debug, Default)]
+pub struct BuildReport {
+    pub files_indexed: usize,
+    /// Inputs that could not be used, with the reason (the rest are indexed regardless).
+    pub failed: Vec<(PathBuf, String)>,
+    /// Inputs (and hands) indexed without finger joints: their segments are skipped.
+    pub hands_without_fingers: Vec<(PathBuf, HandSide)>,
+    pub unlabelled: Vec<PathBuf>,
+}
+
+/// One input file's hands, analysed.
+pub struct AnalysedTake {
+    pub path: PathBuf,
+    pub label: Option<String>,
+    pub hands: Vec<HandTake>,
+}
+
+/// Finds the hands of a skeleton: from the hand-map file when given, else by detection.
+pub fn find_hands(
+    skeleton: &crate::mocap::Skeleton,
+    hand_map: Option<&Path>,
+) -> Result<Hands, String> {
+    match hand_map {
+        Some(p) => load_hand_map(p, skeleton).map_err(|e| e.to_string()),
+        None => detect_hands(skeleton).map_err(|e| e.to_string()),
+    }
+}
+
+/// Reads and analyses one input file.
+pub fn analyse_file(path: &Path, options: &BuildOptions) -> Result<Vec<HandTake>, String> {
+    let bvh = read_bvh(path).map_err(|e| e.to_string())?;
+    if bvh.motion.num_frames < 2 || bvh.motion.frame_time <= 0.0 {
+        return Err(format!(
+            "{}: {} frames at frame time {}: nothing to segment",
+            path.display(),
+            bvh.motion.num_frames,
+            bvh.motion.frame_time
+        ));
+    }
+    let hands = find_hands(&bvh.skeleton, options.hand_map.as_deref())
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(hands
+        .iter()
+        .filter(|m| options.sides.is_empty() || options.sides.contains(&m.side()))
+        .map(|m| analyze_hand(&bvh, m, &options.analysis))
+        .collect())
+}
+
+/// Builds a library from input files. `progress(done, total)` is called as files finish.
+pub fn build_library<B: Backend>(
+    backend: &B,
+    inputs: &[PathBuf],
+    labels: &LabelSource,
+    options: &BuildOptions,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<(Library, BuildReport), EngineError> {
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let analysed: Vec<Result<AnalysedTake, (PathBuf, String)>> = inputs
+        .par_iter()
+        .map(|path| {
+            let r = analyse_file(path, options)
+                .map(|hands| AnalysedTake {
+                    path: path.clone(),
+                    label: labels.label_for(path),
+                    hands,
+                })
+                .map_err(|e| (path.clone(), e));
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            progress(n, inputs.len());
+            r
+        })
+        .collect();
+    let mut report = BuildReport::default();
+    let mut takes = Vec::new();
+    for a in analysed {
+        match a {
+            Ok(t) => takes.push(t),
+            Err(f) => report.failed.push(f),
+        }
+    }
+    let library = assemble(backend, &takes, options, &mut report)?;
+    Ok((library, report))
+}
+
+/// Computes the features of every analysed take and collects the library.
+pub fn assemble<B: Backend>(
+    backend: &B,
+    takes: &[AnalysedTake],
+    options: &BuildOptions,
+    report: &mut BuildReport,
+) -> Result<Library, EngineError> {
+    let mut library = Library::new(BuildInfo {
+        tool_version: env!("CARGO_PKG_VERSION").to_string(),
+        analysis: serde_json::to_value(options.analysis).unwrap_or_default(),
+    });
+    let with_fingers: Vec<(&AnalysedTake, &HandTake)> = takes
+        .iter()
+        .flat_map(|t| t.hands.iter().map(move |h| (t, h)))
+        .filter(|(t, h)| {
+            let ok = h.fingers.as_ref().is_some_and(|f| !f.0.joints.is_empty());
+            if !ok {
+                report.hands_without_fingers.push((t.path.clone(), h.side));
+            }
+            ok
+        })
+        .collect();
+    let hand_refs: Vec<&HandTake> = with_fingers.iter().map(|(_, h)| *h).collect();
+    let features = take_features(backend, &hand_refs)?;
+    for t in takes {
+        if t.label.is_none() {
+            report.unlabelled.push(t.path.clone());
+        }
+    }
+    report.files_indexed = takes.len();
+    for ((take, hand), feats) in with_fingers.iter().zip(features) {
+        let source = library.intern_source(&take.path.to_string_lossy());
+        let label = take.label.as_deref().map(|l| library.intern_label(l));
+        let Some((layout, _)) = &hand.fingers else {
+            continue;
+        };
+        let layout = library.intern_layout(layout);
+        for (s, f) in hand.segments.iter().zip(feats) {
+            let fingers = hand.finger_frames(s).unwrap_or(&[]);
+            library
+                .push_segment(
+                    source,
+                    layout,
+                    (s.start as u32, s.end as u32),
+                    hand.wrist.fps,
+                    s.phase,
+                    label,
+                    f,
+                    hand.orientations(s),
+                    hand.positions(s),
+                    fingers,
+                )
+                .map_err(|detail| {
+                    EngineError::Input(crate::engine::InputError::Invalid {
+                        what: "library segment",
+                        detail,
+                    })
+                })?;
+        }
+    }
+    Ok(library)
+}

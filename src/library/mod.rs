@@ -1,0 +1,687 @@
+//! The motion library: every segment of every indexed take (per hand) with its phase,
+//! gesture label, features, wrist trajectory and finger motion, and its on-disk form
+//! (`.fmlib`, documented in docs/library-format.md).
+//!
+//! Loading reads everything the estimation needs up front (segment table, wrist
+//! trajectories) and leaves the finger motion on disk until a segment is retrieved, so a
+//! library of a hundred thousand segments opens in a fraction of a second.
+use crate::engine::SegmentFeatures;
+use crate::fsutil::{atomic_write, WriteError};
+use crate::mocap::hand::HandSide;
+use crate::motion::fingers::HandLayout;
+use crate::motion::Phase;
+use glam::{Quat, Vec3};
+use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
+use std::fs::File;
+use std::io::{self, Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// First bytes of every library file.
+pub const MAGIC: [u8; 8] = *b"FMGPULIB";
+/// Bumped whenever the layout changes; older readers refuse newer files.
+pub const VERSION: u32 = 1;
+
+/// One library segment.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LibrarySegment {
+    /// Index into [`Library::sources`].
+    pub source: u32,
+    /// Index into [`Library::layouts`]; its side is this segment's hand.
+    pub layout: u32,
+    pub side: HandSide,
+    /// First and last frame (inclusive) in the source take.
+    pub start: u32,
+    pub end: u32,
+    pub fps: f32,
+    pub phase: Phase,
+    /// Index into [`Library::labels`]; `None` for an unlabelled take.
+    pub label: Option<u32>,
+    pub features: SegmentFeatures,
+    /// First frame of this segment in the packed wrist trajectories.
+    pub trajectory_start: u64,
+    /// First quaternion of this segment in the packed finger motion.
+    pub fingers_start: u64,
+    /// FNV-1a of this segment's finger block, checked when it is read.
+    pub fingers_hash: u64,
+}
+
+impl LibrarySegment {
+    pub fn frames(&self) -> usize {
+        (self.end - self.start + 1) as usize
+    }
+}
+
+/// Settings the library was built with; inputs must be analysed the same way.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct BuildInfo {
+    pub tool_version: String,
+    /// Serialised analysis options (wrist frame, segmentation), for the record and for
+    /// reproducing the analysis of inputs.
+    pub analysis: serde_json::Value,
+}
+
+/// The small, variable-size part of a library, stored as JSON.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+struct Meta {
+    sources: Vec<String>,
+    labels: Vec<String>,
+    layouts: Vec<HandLayout>,
+    build: BuildInfo,
+}
+
+/// Where the finger motion lives.
+#[derive(Debug)]
+enum FingerStore {
+    Memory(Vec<Quat>),
+    /// On disk: the open file and the byte offset of the finger section.
+    File {
+        file: Mutex<File>,
+        path: PathBuf,
+        offset: u64,
+        quats: u64,
+    },
+}
+
+/// A motion library, in memory or opened from disk.
+#[derive(Debug)]
+pub struct Library {
+    pub sources: Vec<String>,
+    pub labels: Vec<String>,
+    pub layouts: Vec<HandLayout>,
+    pub build: BuildInfo,
+    pub segments: Vec<LibrarySegment>,
+    orientations: Vec<Quat>,
+    positions: Vec<Vec3>,
+    fingers: FingerStore,
+}
+
+/// What went wrong with a library file.
+#[derive(Debug, thiserror::Error)]
+pub enum LibraryError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: io::Error },
+    #[error("{}: not an fmgpu library (bad magic number)", path.display())]
+    NotALibrary { path: PathBuf },
+    #[error(
+        "{}: library format version {found}, this fmgpu reads version {VERSION}; rebuild it with `fmgpu index`",
+        path.display()
+    )]
+    UnsupportedVersion { path: PathBuf, found: u32 },
+    #[error("{}: truncated: {what} needs {needed} bytes, the file has {len}", path.display())]
+    Truncated {
+        path: PathBuf,
+        what: &'static str,
+        needed: u64,
+        len: u64,
+    },
+    #[error("{}: corrupt: the checksum of the {section} does not match", path.display())]
+    Corrupt { path: PathBuf, section: String },
+    #[error("{}: invalid library: {detail}", path.display())]
+    Invalid { path: PathBuf, detail: String },
+    #[error(transparent)]
+    Write(#[from] WriteError),
+}
+
+/// Section kinds, in file order.
+const SECTION_META: u32 = 1;
+const SECTION_SEGMENTS: u32 = 2;
+const SECTION_ORIENTATIONS: u32 = 3;
+const SECTION_POSITIONS: u32 = 4;
+const SECTION_FINGERS: u32 = 5;
+const SECTION_NAMES: [(u32, &str); 5] = [
+    (SECTION_META, "metadata"),
+    (SECTION_SEGMENTS, "segment table"),
+    (SECTION_ORIENTATIONS, "wrist orientations"),
+    (SECTION_POSITIONS, "wrist positions"),
+    (SECTION_FINGERS, "finger motion"),
+];
+
+/// Header: magic, version, section count, total length, header checksum.
+const HEADER_LEN: usize = 8 + 4 + 4 + 8 + 8;
+/// Section table entry: kind, reserved, offset, length, checksum.
+const ENTRY_LEN: usize = 4 + 4 + 8 + 8 + 8;
+
+/// The on-disk segment record (little-endian, 112 bytes).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct SegmentRecord {
+    source: u32,
+    layout: u32,
+    side: u32,
+    phase: u32,
+    label: u32,
+    start: u32,
+    end: u32,
+    fps: f32,
+    /// distance, orientation xyzw, speed, angular speed, acceleration, angular acceleration.
+    features: [f32; 9],
+    _pad: u32,
+    trajectory_start: u64,
+    fingers_start: u64,
+    fingers_hash: u64,
+}
+
+const NO_LABEL: u32 = u32::MAX;
+
+/// FNV-1a over little-endian 64-bit words (a trailing partial word zero-padded): a fast
+/// check against corruption and truncation, not a cryptographic hash.
+pub fn checksum(bytes: &[u8]) -> u64 {
+    const PRIME: u64 = 0x0000_0100_0000_01B3;
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325 ^ bytes.len() as u64;
+    let mut chunks = bytes.chunks_exact(8);
+    for c in &mut chunks {
+        let w = u64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
+        h = (h ^ w).wrapping_mul(PRIME);
+    }
+    let rest = chunks.remainder();
+    if !rest.is_empty() {
+        let mut last = [0u8; 8];
+        last[..rest.len()].copy_from_slice(rest);
+        h = (h ^ u64::from_le_bytes(last)).wrapping_mul(PRIME);
+    }
+    h
+}
+
+impl Library {
+    /// An empty library.
+    pub fn new(build: BuildInfo) -> Library {
+        Library {
+            sources: Vec::new(),
+            labels: Vec::new(),
+            layouts: Vec::new(),
+            build,
+            segments: Vec::new(),
+            orientations: Vec::new(),
+            positions: Vec::new(),
+            fingers: FingerStore::Memory(Vec::new()),
+        }
+    }
+
+    /// Index of a source file name, added if new.
+    pub fn intern_source(&mut self, name: &str) -> u32 {
+        intern(&mut self.sources, name)
+    }
+
+    /// Index of a gesture label, added if new.
+    pub fn intern_label(&mut self, label: &str) -> u32 {
+        intern(&mut self.labels, label)
+    }
+
+    /// Index of a hand layout, added if no equal one exists.
+    pub fn intern_layout(&mut self, layout: &HandLayout) -> u32 {
+        match self.layouts.iter().position(|l| l == layout) {
+            Some(i) => i as u32,
+            None => {
+                self.layouts.push(layout.clone());
+                (self.layouts.len() - 1) as u32
+            }
+        }
+    }
+
+    /// Appends a segment with its wrist trajectory and finger motion (`frames × joints`
+    /// quaternions of its layout). Only for in-memory libraries.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push_segment(
+        &mut self,
+        source: u32,
+        layout: u32,
+        frames: (u32, u32),
+        fps: f32,
+        phase: Phase,
+        label: Option<u32>,
+        features: SegmentFeatures,
+        orientations: &[Quat],
+        positions: &[Vec3],
+        fingers: &[Quat],
+    ) -> Result<(), String> {
+        let (start, end) = frames;
+        let n = (end.checked_sub(start).ok_or("segment ends before it starts")? + 1) as usize;
+        let layout_ref = self
+            .layouts
+            .get(layout as usize)
+            .ok_or("unknown hand layout")?;
+        if orientations.len() != n || positions.len() != n {
+            return Err(format!("{n} frames but {} orientations", orientations.len()));
+        }
+        if fingers.len() != n * layout_ref.joints.len() {
+            return Err(format!(
+                "{} finger rotations for {n} frames of {} joints",
+                fingers.len(),
+                layout_ref.joints.len()
+            ));
+        }
+        let FingerStore::Memory(store) = &mut self.fingers else {
+            return Err("segments can only be added to a library built in memory".into());
+        };
+        let side = layout_ref.side;
+        self.segments.push(LibrarySegment {
+            source,
+            layout,
+            side,
+            start,
+            end,
+            fps,
+            phase,
+            label,
+            features,
+            trajectory_start: self.orientations.len() as u64,
+            fingers_start: store.len() as u64,
+            fingers_hash: checksum(bytemuck::cast_slice(fingers)),
+        });
+        store.extend_from_slice(fingers);
+        self.orientations.extend_from_slice(orientations);
+        self.positions.extend_from_slice(positions);
+        Ok(())
+    }
+
+    pub fn len(&self) -> usize {
+        self.segments.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.segments.is_empty()
+    }
+
+    /// The label name of a segment, if it has one.
+    pub fn label_of(&self, segment: usize) -> Option<&str> {
+        let l = self.segments.get(segment)?.label?;
+        self.labels.get(l as usize).map(String::as_str)
+    }
+
+    /// Wrist orientations of a segment (one per frame).
+    pub fn orientations(&self, segment: usize) -> &[Quat] {
+        let s = &self.segments[segment];
+        let a = s.trajectory_start as usize;
+        &self.orientations[a..a + s.frames()]
+    }
+
+    /// Wrist positions of a segment (one per frame).
+    pub fn positions(&self, segment: usize) -> &[Vec3] {
+        let s = &self.segments[segment];
+        let a = s.trajectory_start as usize;
+        &self.positions[a..a + s.frames()]
+    }
+
+    /// The finger motion of a segment: `frames × joints` local rotations in its layout's
+    /// joint order. Read from disk (and checked) for an opened library.
+    pub fn fingers(&self, segment: usize) -> Result<Cow<'_, [Quat]>, LibraryError> {
+        let s = &self.segments[segment];
+        let joints = self.layouts[s.layout as usize].joints.len();
+        let count = s.frames() * joints;
+        match &self.fingers {
+            FingerStore::Memory(v) => {
+                let a = s.fingers_start as usize;
+                Ok(Cow::Borrowed(&v[a..a + count]))
+            }
+            FingerStore::File {
+                file,
+                path,
+                offset,
+                quats,
+            } => {
+                if s.fingers_start + count as u64 > *quats {
+                    return Err(LibraryError::Invalid {
+                        path: path.clone(),
+                        detail: format!("segment {segment} points past the finger motion"),
+                    });
+                }
+                let mut out = vec![Quat::IDENTITY; count];
+                {
+                    let io_err = |source| LibraryError::Io {
+                        path: path.clone(),
+                        source,
+                    };
+                    let mut f = file.lock().unwrap_or_else(|p| p.into_inner());
+                    f.seek(SeekFrom::Start(offset + s.fingers_start * 16))
+                        .map_err(io_err)?;
+                    f.read_exact(bytemuck::cast_slice_mut(&mut out))
+                        .map_err(io_err)?;
+                }
+                if checksum(bytemuck::cast_slice(&out)) != s.fingers_hash {
+                    return Err(LibraryError::Corrupt {
+                        path: path.clone(),
+                        section: format!("finger motion of segment {segment}"),
+                    });
+                }
+                Ok(Cow::Owned(out))
+            }
+        }
+    }
+
+    /// Writes the library atomically.
+    pub fn save(&self, path: &Path) -> Result<(), LibraryError> {
+        let meta = serde_json::to_vec(&Meta {
+            sources: self.sources.clone(),
+            labels: self.labels.clone(),
+            layouts: self.layouts.clone(),
+            build: self.build.clone(),
+        })
+        .map_err(|e| LibraryError::Invalid {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        })?;
+        let FingerStore::Memory(fingers) = &self.fingers else {
+            return Err(LibraryError::Invalid {
+                path: path.to_path_buf(),
+                detail: "only a library built in memory can be saved".into(),
+            });
+        };
+        let records: Vec<SegmentRecord> = self.segments.iter().map(to_record).collect();
+        let sections: [(u32, &[u8]); 5] = [
+            (SECTION_META, &meta),
+            (SECTION_SEGMENTS, bytemuck::cast_slice(&records)),
+            (SECTION_ORIENTATIONS, bytemuck::cast_slice(&self.orientations)),
+            (SECTION_POSITIONS, bytemuck::cast_slice(&self.positions)),
+            (SECTION_FINGERS, bytemuck::cast_slice(fingers)),
+        ];
+        atomic_write(path, |w| write_sections(w, &sections))?;
+        Ok(())
+    }
+
+    /// Opens a library file: checks magic, version, length and checksums, and reads all
+    /// but the finger motion.
+    pub fn load(path: &Path) -> Result<Library, LibraryError> {
+        let p = || path.to_path_buf();
+        let io_err = |source| LibraryError::Io { path: p(), source };
+        if cfg!(target_endian = "big") {
+            return Err(LibraryError::Invalid {
+                path: p(),
+                detail: "library files are little-endian; this machine is not".into(),
+            });
+        }
+        let mut file = File::open(path).map_err(io_err)?;
+        let len = file.metadata().map_err(io_err)?.len();
+        let mut header = [0u8; HEADER_LEN];
+        read_fully(&mut file, &mut header, len, "the header", path)?;
+        if header[..8] != MAGIC {
+            return Err(LibraryError::NotALibrary { path: p() });
+        }
+        let u32_at = |b: &[u8], i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+        let u64_at = |b: &[u8], i: usize| {
+            let mut a = [0u8; 8];
+            a.copy_from_slice(&b[i..i + 8]);
+            u64::from_le_bytes(a)
+        };
+        let version = u32_at(&header, 8);
+        if version != VERSION {
+            return Err(LibraryError::UnsupportedVersion {
+                path: p(),
+                found: version,
+            });
+        }
+        let n_sections = u32_at(&header, 12) as usize;
+        let total = u64_at(&header, 16);
+        if n_sections != SECTION_NAMES.len() {
+            return Err(LibraryError::Invalid {
+                path: p(),
+                detail: format!("{n_sections} sections, expected {}", SECTION_NAMES.len()),
+            });
+        }
+        if len < total {
+            return Err(LibraryError::Truncated {
+                path: p(),
+                what: "the whole library",
+                needed: total,
+                len,
+            });
+        }
+        let mut table = vec![0u8; n_sections * ENTRY_LEN];
+        read_fully(&mut file, &mut table, len, "the section table", path)?;
+        let mut header_and_table = header[..24].to_vec();
+        header_and_table.extend_from_slice(&table);
+        if checksum(&header_and_table) != u64_at(&header, 24) {
+            return Err(LibraryError::Corrupt {
+                path: p(),
+                section: "header".into(),
+            });
+        }
+        let mut entries = Vec::with_capacity(n_sections);
+        for (k, &(kind, name)) in SECTION_NAMES.iter().enumerate() {
+            let e = &table[k * ENTRY_LEN..(k + 1) * ENTRY_LEN];
+            let (offset, length, hash) = (u64_at(e, 8), u64_at(e, 16), u64_at(e, 24));
+            if u32_at(e, 0) != kind || offset.checked_add(length).is_none_or(|end| end > total)
+            {
+                return Err(LibraryError::Invalid {
+                    path: p(),
+                    detail: format!("bad section table entry for the {name}"),
+                });
+            }
+            entries.push((offset, length, hash, name));
+        }
+        let read_section = |file: &mut File, k: usize| -> Result<Vec<u8>, LibraryError> {
+            let (offset, length, hash, name) = entries[k];
+            file.seek(SeekFrom::Start(offset)).map_err(io_err)?;
+            let mut buf = vec![0u8; length as usize];
+            read_fully(file, &mut buf, len, name, path)?;
+            if checksum(&buf) != hash {
+                return Err(LibraryError::Corrupt {
+                    path: p(),
+                    section: name.into(),
+                });
+            }
+            Ok(buf)
+        };
+        let meta: Meta = serde_json::from_slice(&read_section(&mut file, 0)?).map_err(|e| {
+            LibraryError::Invalid {
+                path: p(),
+                detail: format!("metadata: {e}"),
+            }
+        })?;
+        let records: Vec<SegmentRecord> = pod_vec(&read_section(&mut file, 1)?, path, "segment table")?;
+        let orientations: Vec<Quat> = pod_vec(&read_section(&mut file, 2)?, path, "wrist orientations")?;
+        let positions: Vec<Vec3> = pod_vec(&read_section(&mut file, 3)?, path, "wrist positions")?;
+        let (f_offset, f_length, _, _) = entries[4];
+        if f_length % 16 != 0 {
+            return Err(LibraryError::Invalid {
+                path: p(),
+                detail: "finger motion is not a whole number of quaternions".into(),
+            });
+        }
+        let mut segments = Vec::with_capacity(records.len());
+        for (i, r) in records.iter().enumerate() {
+            let s = from_record(r, &meta, i).map_err(|detail| LibraryError::Invalid {
+                path: p(),
+                detail,
+            })?;
+            if s.trajectory_start + s.frames() as u64 > orientations.len().min(positions.len()) as u64 {
+                return Err(LibraryError::Invalid {
+                    path: p(),
+                    detail: format!("segment {i} points past the wrist trajectories"),
+                });
+            }
+            segments.push(s);
+        }
+        Ok(Library {
+            sources: meta.sources,
+            labels: meta.labels,
+            layouts: meta.layouts,
+            build: meta.build,
+            segments,
+            orientations,
+            positions,
+            fingers: FingerStore::File {
+                file: Mutex::new(file),
+                path: p(),
+                offset: f_offset,
+                quats: f_length / 16,
+            },
+        })
+    }
+}
+
+fn intern(names: &mut Vec<String>, name: &str) -> u32 {
+    match names.iter().position(|n| n == name) {
+        Some(i) => i as u32,
+        None => {
+            names.push(name.to_string());
+            (names.len() - 1) as u32
+        }
+    }
+}
+
+fn to_record(s: &LibrarySegment) -> SegmentRecord {
+    let f = &s.features;
+    let o = f.mean_orientation;
+    SegmentRecord {
+        source: s.source,
+        layout: s.layout,
+        side: match s.side {
+            HandSide::Left => 0,
+            HandSide::Right => 1,
+        },
+        phase: match s.phase {
+            Phase::Passive => 0,
+            Phase::Active => 1,
+        },
+        label: s.label.unwrap_or(NO_LABEL),
+        start: s.start,
+        end: s.end,
+        fps: s.fps,
+        features: [
+            f.distance,
+            o.x,
+            o.y,
+            o.z,
+            o.w,
+            f.mean_speed,
+            f.mean_angular_speed,
+            f.mean_acceleration,
+            f.mean_angular_acceleration,
+        ],
+        _pad: 0,
+        trajectory_start: s.trajectory_start,
+        fingers_start: s.fingers_start,
+        fingers_hash: s.fingers_hash,
+    }
+}
+
+fn from_record(r: &SegmentRecord, meta: &Meta, i: usize) -> Result<LibrarySegment, String> {
+    let side = match r.side {
+        0 => HandSide::Left,
+        1 => HandSide::Right,
+        x => return Err(format!("segment {i} has hand side code {x}")),
+    };
+    let phase = match r.phase {
+        0 => Phase::Passive,
+        1 => Phase::Active,
+        x => return Err(format!("segment {i} has phase code {x}")),
+    };
+    let layout = meta
+        .layouts
+        .get(r.layout as usize)
+        .ok_or_else(|| format!("segment {i} names hand layout {}", r.layout))?;
+    if layout.side != side {
+        return Err(format!("segment {i} is a {side} hand with a {} layout", layout.side));
+    }
+    if r.source as usize >= meta.sources.len() {
+        return Err(format!("segment {i} names source {}", r.source));
+    }
+    let label = match r.label {
+        NO_LABEL => None,
+        l if (l as usize) < meta.labels.len() => Some(l),
+        l => return Err(format!("segment {i} names label {l}")),
+    };
+    if r.end < r.start || !(r.fps.is_finite() && r.fps > 0.0) {
+        return Err(format!("segment {i} has frames {}..={} at {} fps", r.start, r.end, r.fps));
+    }
+    let f = r.features;
+    if f.iter().any(|v| !v.is_finite()) {
+        return Err(format!("segment {i} has non-finite features"));
+    }
+    Ok(LibrarySegment {
+        source: r.source,
+        layout: r.layout,
+        side,
+        start: r.start,
+        end: r.end,
+        fps: r.fps,
+        phase,
+        label,
+        features: SegmentFeatures {
+            distance: f[0],
+            mean_orientation: Quat::from_xyzw(f[1], f[2], f[3], f[4]),
+            mean_speed: f[5],
+            mean_angular_speed: f[6],
+            mean_acceleration: f[7],
+            mean_angular_acceleration: f[8],
+        },
+        trajectory_start: r.trajectory_start,
+        fingers_start: r.fingers_start,
+        fingers_hash: r.fingers_hash,
+    })
+}
+
+fn write_sections(w: &mut impl Write, sections: &[(u32, &[u8])]) -> io::Result<()> {
+    // Sections start on 16-byte boundaries after the header and table.
+    let align = |x: u64| x.div_ceil(16) * 16;
+    let mut offset = align((HEADER_LEN + ENTRY_LEN * sections.len()) as u64);
+    let mut table = Vec::with_capacity(ENTRY_LEN * sections.len());
+    let mut layout = Vec::with_capacity(sections.len());
+    for &(kind, bytes) in sections {
+        table.extend_from_slice(&kind.to_le_bytes());
+        table.extend_from_slice(&0u32.to_le_bytes());
+        table.extend_from_slice(&offset.to_le_bytes());
+        table.extend_from_slice(&(bytes.len() as u64).to_le_bytes());
+        table.extend_from_slice(&checksum(bytes).to_le_bytes());
+        layout.push(offset);
+        offset = align(offset + bytes.len() as u64);
+    }
+    let total = layout
+        .last()
+        .zip(sections.last())
+        .map_or(offset, |(o, s)| o + s.1.len() as u64);
+    let mut header = Vec::with_capacity(HEADER_LEN);
+    header.extend_from_slice(&MAGIC);
+    header.extend_from_slice(&VERSION.to_le_bytes());
+    header.extend_from_slice(&(sections.len() as u32).to_le_bytes());
+    header.extend_from_slice(&total.to_le_bytes());
+    let mut hashed = header.clone();
+    hashed.extend_from_slice(&table);
+    header.extend_from_slice(&checksum(&hashed).to_le_bytes());
+    w.write_all(&header)?;
+    w.write_all(&table)?;
+    let mut at = (HEADER_LEN + table.len()) as u64;
+    for (&(_, bytes), &start) in sections.iter().zip(&layout) {
+        w.write_all(&vec![0u8; (start - at) as usize])?;
+        w.write_all(bytes)?;
+        at = start + bytes.len() as u64;
+    }
+    Ok(())
+}
+
+fn read_fully(
+    file: &mut File,
+    buf: &mut [u8],
+    len: u64,
+    what: &'static str,
+    path: &Path,
+) -> Result<(), LibraryError> {
+    file.read_exact(buf).map_err(|e| match e.kind() {
+        io::ErrorKind::UnexpectedEof => LibraryError::Truncated {
+            path: path.to_path_buf(),
+            what,
+            needed: buf.len() as u64,
+            len,
+        },
+        _ => LibraryError::Io {
+            path: path.to_path_buf(),
+            source: e,
+        },
+    })
+}
+
+/// Copies bytes into a vector of `T` (the buffer may not be aligned for `T`).
+fn pod_vec<T: bytemuck::Pod>(bytes: &[u8], path: &Path, what: &str) -> Result<Vec<T>, LibraryError> {
+    let size = std::mem::size_of::<T>();
+    if bytes.len() % size != 0 {
+        return Err(LibraryError::Invalid {
+            path: path.to_path_buf(),
+            detail: format!("the {what} is not a whole number of records"),
+        });
+    }
+    let mut out = vec![T::zeroed(); bytes.len() / size];
+    bytemuck::cast_slice_mut::<T, u8>(&mut out).copy_from_slice(bytes);
+    Ok(out)
+}
