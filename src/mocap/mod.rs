@@ -2,8 +2,18 @@
 //! kinematics, and which joints make up each hand.
 pub mod bvh_write;
 pub mod fk;
+pub mod hand;
 pub mod skeleton;
+pub mod units;
 
 pub use bvh_write::{bvh_to_string, write_bvh, WriteOptions};
-pub use fk::{global_pose, global_poses, local_transform, Transform};
+pub use fk::{
+    euler_to_quat, global_pose, global_poses, local_transform, quat_to_euler, EulerOrder, FkError,
+    FkOptions, FkPlan, Transform,
+};
+pub use hand::{
+    detect_hands, load_hand_map, Convention, HandMap, HandMapError, HandMapFile, HandPart,
+    HandSide, HandSpec, Hands,
+};
 pub use skeleton::{Bvh, Channel, Joint, Motion, Skeleton};
+pub use units::{convert_units, scale_lengths, LengthUnit, UnitError};
