@@ -8,7 +8,7 @@ use fmgpu::engine::Backend;
 use fmgpu::estimate::model::ScorerChoice;
 use fmgpu::estimate::phase::PhaseRule;
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
-use fmgpu::library::build::find_hands;
+use fmgpu::mocap::find_hands;
 use fmgpu::library::Library;
 use fmgpu::mocap::read_bvh;
 use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions};
@@ -107,7 +107,8 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
             }
             continue;
         };
-        let take = analyze_hand(&bvh, map, &analysis);
+        let take = analyze_hand(&bvh, map, &analysis)
+            .with_context(|| format!("{}", args.input.display()))?;
         let features = take_features(&backend, &[&take])?.remove(0);
         let estimator = Estimator::new(&backend, &library, side, options)
             .with_context(|| format!("fitting the {side}-hand library"))?;

@@ -1,5 +1,6 @@
 //! Command-line shell: argument parsing and one module per subcommand.
 pub mod bench_bvh;
+mod inspect;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -19,6 +20,7 @@ struct Cli {
 enum Command {
     /// Print the version.
     Version,
+    Inspect(inspect::InspectArgs),
     // TEMPORARY until the `fmgpu bench` dispatcher lands: moves to `fmgpu bench bvh`.
     BenchBvh(bench_bvh::BenchBvhArgs),
 }
@@ -31,6 +33,7 @@ pub fn main() -> ExitCode {
             Ok(())
         }
         Command::BenchBvh(args) => bench_bvh::run(&args),
+        Command::Inspect(args) => inspect::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

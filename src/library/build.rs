@@ -4,7 +4,7 @@
 //! ones are kept.
 use super::{BuildInfo, Library};
 use crate::engine::{Backend, EngineError};
-use crate::mocap::hand::{detect_hands, load_hand_map, HandSide, Hands};
+use crate::mocap::hand::{find_hands, HandSide};
 use crate::mocap::read_bvh;
 use crate::motion::analysis::{analyze_hand, take_features, AnalysisOptions, HandTake};
 use rayon::prelude::*;
@@ -148,35 +148,18 @@ pub struct AnalysedTake {
     pub hands: Vec<HandTake>,
 }
 
-/// Finds the hands of a skeleton: from the hand-map file when given, else by detection.
-pub fn find_hands(
-    skeleton: &crate::mocap::Skeleton,
-    hand_map: Option<&Path>,
-) -> Result<Hands, String> {
-    match hand_map {
-        Some(p) => load_hand_map(p, skeleton).map_err(|e| e.to_string()),
-        None => detect_hands(skeleton).map_err(|e| e.to_string()),
-    }
-}
-
 /// Reads and analyses one input file.
 pub fn analyse_file(path: &Path, options: &BuildOptions) -> Result<Vec<HandTake>, String> {
     let bvh = read_bvh(path).map_err(|e| e.to_string())?;
-    if bvh.motion.num_frames < 2 || bvh.motion.frame_time <= 0.0 {
-        return Err(format!(
-            "{}: {} frames at frame time {}: nothing to segment",
-            path.display(),
-            bvh.motion.num_frames,
-            bvh.motion.frame_time
-        ));
-    }
     let hands = find_hands(&bvh.skeleton, options.hand_map.as_deref())
         .map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(hands
+    hands
         .iter()
         .filter(|m| options.sides.is_empty() || options.sides.contains(&m.side()))
-        .map(|m| analyze_hand(&bvh, m, &options.analysis))
-        .collect())
+        .map(|m| {
+            analyze_hand(&bvh, m, &options.analysis).map_err(|e| format!("{}: {e}", path.display()))
+        })
+        .collect()
 }
 
 /// Builds a library from input files. `progress(done, total)` is called as files finish.

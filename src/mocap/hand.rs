@@ -1755,3 +1755,11 @@ fn hint(skeleton: &Skeleton, infos: &[NameInfo], tree: &Tree) -> String {
         example.trim_end()
     )
 }
+
+/// The hands of a skeleton: from the `--hand-map` file when one is given, else detected.
+pub fn find_hands(skeleton: &Skeleton, hand_map: Option<&Path>) -> Result<Hands, HandMapError> {
+    match hand_map {
+        Some(p) => load_hand_map(p, skeleton),
+        None => detect_hands(skeleton),
+    }
+}

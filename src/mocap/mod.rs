@@ -14,8 +14,8 @@ pub use fk::{
     FkOptions, FkPlan, Transform,
 };
 pub use hand::{
-    detect_hands, load_hand_map, Convention, HandMap, HandMapError, HandMapFile, HandPart,
-    HandSide, HandSpec, Hands,
+    detect_hands, find_hands, load_hand_map, Convention, HandMap, HandMapError, HandMapFile,
+    HandPart, HandSide, HandSpec, Hands,
 };
 pub use skeleton::{Bvh, Channel, InvalidBvh, Joint, Motion, Skeleton};
 pub use units::{convert_units, scale_lengths, LengthUnit, UnitError};

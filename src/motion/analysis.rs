@@ -6,7 +6,7 @@ use super::segment::{segment_take, speed, Segment, SegmentOptions};
 use super::wrist::{arm_length, wrist_trajectory, WristOptions, WristTrajectory};
 use crate::engine::{Backend, FrameRange, SegmentBatch, SegmentFeatures};
 use crate::mocap::hand::{HandMap, HandSide};
-use crate::mocap::Bvh;
+use crate::mocap::{Bvh, InvalidBvh};
 use glam::{Quat, Vec3};
 use serde::{Deserialize, Serialize};
 
@@ -46,8 +46,32 @@ impl HandTake {
     }
 }
 
+/// Why a take cannot be analysed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AnalysisError {
+    #[error(transparent)]
+    Invalid(#[from] InvalidBvh),
+    #[error("{frames} frame(s): a take needs at least 2 to have a wrist speed")]
+    TooShort { frames: usize },
+    #[error("frame time {0} s: the take has no frame rate")]
+    NoFrameRate(f64),
+}
+
 /// Analyses one hand of a take.
-pub fn analyze_hand(bvh: &Bvh, map: &HandMap, options: &AnalysisOptions) -> HandTake {
+pub fn analyze_hand(
+    bvh: &Bvh,
+    map: &HandMap,
+    options: &AnalysisOptions,
+) -> Result<HandTake, AnalysisError> {
+    bvh.validate()?;
+    if bvh.motion.num_frames < 2 {
+        return Err(AnalysisError::TooShort {
+            frames: bvh.motion.num_frames,
+        });
+    }
+    if bvh.motion.frame_time <= 0.0 {
+        return Err(AnalysisError::NoFrameRate(bvh.motion.frame_time));
+    }
     let wrist = wrist_trajectory(
         &bvh.skeleton,
         &bvh.motion,
@@ -71,12 +95,12 @@ pub fn analyze_hand(bvh: &Bvh, map: &HandMap, options: &AnalysisOptions) -> Hand
             finger_rotations(&bvh.skeleton, &bvh.motion, map),
         )
     });
-    HandTake {
+    Ok(HandTake {
         side: map.side(),
         wrist,
         segments,
         fingers,
-    }
+    })
 }
 
 /// The features of every segment of every hand take, in one backend call.

@@ -25,21 +25,35 @@ pub struct HandLayout {
     pub joints: Vec<FingerJoint>,
 }
 
-impl HandLayout {
-    /// The layout of a mapped hand: parts in [`HandPart::ALL`] order, each from the hand out.
-    pub fn of(skeleton: &Skeleton, map: &HandMap) -> HandLayout {
-        let mut joints = Vec::new();
-        for part in HandPart::ALL {
-            for (rank, &j) in map.part(part).iter().enumerate() {
-                let joint = &skeleton.joints[j];
-                joints.push(FingerJoint {
-                    name: joint.name.clone(),
-                    part,
-                    rank: rank.min(u8::MAX as usize) as u8,
-                    offset: joint.offset.to_array(),
-                });
-            }
+/// The finger joints that rotate (tips and nubs without rotation channels carry no
+/// motion), with their part and rank, in [`HandPart::ALL`] order, each part from the hand
+/// outwards.
+fn animated_finger_joints(skeleton: &Skeleton, map: &HandMap) -> Vec<(usize, HandPart, u8)> {
+    let mut out = Vec::new();
+    for part in HandPart::ALL {
+        let rotating = map
+            .part(part)
+            .iter()
+            .filter(|&&j| skeleton.joints[j].channels.iter().any(|c| c.is_rotation()));
+        for (rank, &j) in rotating.enumerate() {
+            out.push((j, part, rank.min(u8::MAX as usize) as u8));
         }
+    }
+    out
+}
+
+impl HandLayout {
+    /// The layout of a mapped hand's rotating finger joints.
+    pub fn of(skeleton: &Skeleton, map: &HandMap) -> HandLayout {
+        let joints = animated_finger_joints(skeleton, map)
+            .into_iter()
+            .map(|(j, part, rank)| FingerJoint {
+                name: skeleton.joints[j].name.clone(),
+                part,
+                rank,
+                offset: skeleton.joints[j].offset.to_array(),
+            })
+            .collect();
         HandLayout {
             side: map.side(),
             wrist: skeleton.joints[map.wrist()].name.clone(),
@@ -61,9 +75,12 @@ impl HandLayout {
     }
 }
 
-/// `frames × joints` local rotations of a hand's finger joints, in layout order.
+/// `frames × joints` local rotations of a hand's finger joints, in [`HandLayout::of`] order.
 pub fn finger_rotations(skeleton: &Skeleton, motion: &Motion, map: &HandMap) -> Vec<Quat> {
-    let joints = map.finger_joints();
+    let joints: Vec<usize> = animated_finger_joints(skeleton, map)
+        .into_iter()
+        .map(|(j, _, _)| j)
+        .collect();
     let mut out = Vec::with_capacity(motion.num_frames * joints.len());
     for f in 0..motion.num_frames {
         let values = motion.frame(f);
