@@ -1,20 +1,65 @@
 //! Command-line shell: argument parsing and one module per subcommand.
+mod bench;
+mod bench_dtw;
+mod info;
+
 use clap::{Parser, Subcommand};
+use fmgpu::engine::{AnyBackend, BackendChoice};
+use fmgpu::gpu::GpuOptions;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "fmgpu", version, about = "Finger motion estimation and synthesis from wrist motion")]
+#[command(
+    name = "fmgpu",
+    version,
+    about = "Finger motion estimation and synthesis from wrist motion"
+)]
 struct Cli {
+    /// Compute backend: `auto` takes any GPU adapter (lavapipe included) and falls back to
+    /// the CPU with a warning; `gpu` fails without an adapter; `cpu` never touches wgpu.
+    /// WGPU_BACKEND and WGPU_ADAPTER_NAME narrow the adapter search.
+    #[arg(
+        long,
+        global = true,
+        default_value = "auto",
+        value_name = "auto|gpu|cpu"
+    )]
+    backend: BackendChoice,
     #[command(subcommand)]
     command: Command,
 }
 
+/// Options every subcommand can read.
+pub struct Globals {
+    pub backend: BackendChoice,
+}
+
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    Info(info::InfoArgs),
+    Bench(bench::BenchArgs),
+}
+
+/// Opens the backend `--backend` chose, printing the one-line warning when `auto` falls
+/// back to the CPU.
+pub fn open_backend(choice: BackendChoice) -> anyhow::Result<AnyBackend> {
+    let opts = GpuOptions::from_env()?;
+    let (backend, warning) = AnyBackend::open(choice, &opts)?;
+    if let Some(w) = warning {
+        eprintln!("warning: {w}");
+    }
+    Ok(backend)
+}
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result: anyhow::Result<()> = match cli.command {};
+    let globals = Globals {
+        backend: cli.backend,
+    };
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Info(args) => info::run(&globals, &args),
+        Command::Bench(args) => bench::run(&globals, args),
+    };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

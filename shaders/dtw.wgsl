@@ -1,0 +1,272 @@
+// Batched dynamic time warping. One invocation warps one (query, reference) pair; one
+// workgroup takes a tile: one query against one block of WG length-sorted references,
+// stored dimension-major so neighbouring invocations read neighbouring addresses.
+// DTW is symmetric, so the DP runs with the reference's frames as rows: S of them per
+// stripe are loaded once into registers, and the query's frames, the same for every lane,
+// are swept as columns. The query frames live in a uniform buffer, because a load at a
+// lane-invariant offset from one is a single scalar load on lavapipe (from a storage
+// buffer it is a per-lane loop) and a broadcast from the constant cache on GPUs.
+// The bottom row of each stripe is kept in a private row buffer (or, for queries longer
+// than MAXM, in `scratch`).
+// CPU mirror: src/cpu/dtw.rs. Host side: src/gpu/dtw.rs.
+
+override WG: u32 = 8u;               // lanes per workgroup = references per block
+override D: u32 = 4u;                // values per frame (≤ MAXD)
+override QUAT: bool = false;         // cost min(|a−b|², |a+b|²) instead of |a−b|²
+override BANDED: bool = false;       // Sakoe–Chiba band on
+override ROW_IN_SCRATCH: bool = false;
+override QUERY_IN_STORAGE: bool = false; // queries too long for `qdata` are read from `query_data`
+
+const S: u32 = 16u;                  // query rows per stripe
+const MAXD: u32 = 16u;
+const MAXM: u32 = 256u;              // longest query the private row buffer holds
+const QCAP: u32 = 4096u;             // vec4s in `qdata` (64 KiB, the WebGPU minimum)
+const NO_BAND: i32 = 0x3fffffff;
+const NONE: u32 = 0xffffffffu;       // an idle lane of a packed tile
+const TILE_HEADER: u32 = 4u;         // packed tile: query, max_len, min_len, unused, then lanes
+
+// twin: gpu::dtw::DtwParams
+struct DtwParams {
+    n_tiles: u32,        // tiles in this dispatch
+    grid: u32,           // 1: tile t is query q0 + t / n_blocks against block t % n_blocks;
+                         // 0: tile t is packed in `tiles` (a query and one reference per lane)
+    q0: u32,
+    n_blocks: u32,
+    band: i32,           // band half-width in frames (used when BANDED)
+    use_threshold: u32,  // 1: abandon a pair once a whole stripe row exceeds its threshold
+    ref_stride: u32,     // lanes of the reference layout (= WG)
+    scratch_cols: u32,   // columns per tile in `scratch` (ROW_IN_SCRATCH only)
+    inf: f32,            // +infinity (WGSL has no literal for it)
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+// twin: gpu::dtw::QueryInfo
+struct QueryInfo {
+    base: u32,           // index of frame 0, value 0 in `qdata` (or `query_data`)
+    len: u32,            // frames
+    _pad: u32,
+    threshold: f32,      // raw cost above which the pair may be abandoned
+}
+
+// twin: gpu::dtw::BlockInfo
+struct BlockInfo {
+    base: u32,           // index of (frame 0, value 0, lane 0) in `ref_data`
+    first: u32,          // index of lane 0 in `ref_len`
+    min_len: u32,        // shortest real reference of the block
+    max_len: u32,        // frames stored per lane
+    env_base: u32,       // index of lane 0's first envelope value (bounds kernel)
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: DtwParams;
+@group(0) @binding(1) var<storage, read> ref_data: array<f32>;
+@group(0) @binding(2) var<storage, read> blocks: array<BlockInfo>;
+@group(0) @binding(3) var<storage, read> ref_len: array<u32>;
+@group(0) @binding(4) var<storage, read> query_data: array<f32>;
+@group(0) @binding(5) var<storage, read> queries: array<QueryInfo>;
+@group(0) @binding(6) var<storage, read> tiles: array<u32>;
+@group(0) @binding(7) var<storage, read_write> out: array<f32>;
+@group(0) @binding(8) var<storage, read_write> scratch: array<f32>;
+@group(0) @binding(9) var<uniform> qdata: array<vec4<f32>, QCAP>;
+
+fn query_value(e: u32) -> f32 {
+    if QUERY_IN_STORAGE {
+        return query_data[e];
+    }
+    return qdata[e >> 2u][e & 3u];
+}
+
+fn row_index(t: u32, j: i32, lane: u32) -> u32 {
+    return (t * params.scratch_cols + u32(j)) * WG + lane;
+}
+
+// What one lane warps against: its reference's first value and frame count, and the
+// frame range of the tile's lanes (which bounds the stripes every lane sweeps together).
+struct Lane {
+    base: u32,
+    m: u32,
+    max_len: u32,
+    min_len: u32,
+}
+
+fn pair_cost(t: u32, q: QueryInfo, ln: Lane, lane: u32) -> f32 {
+    let m = ln.m;
+    let inf = params.inf;
+    // DTW is symmetric, so the DP runs with the reference's frames as rows (S of them per
+    // stripe held in registers, loaded once per stripe) and the query's frames as columns
+    // (the same address in every lane, swept once per stripe).
+    let n = q.len;
+    let mi = i32(m);
+    let ni = i32(n);
+    let ns = (ln.max_len + S - 1u) / S;
+    // Each lane's stripes end on its own last row m − 1; rows above row 0 are virtual,
+    // with +inf frames, so every cell they touch is +inf.
+    let top = mi - i32(ns * S);
+    let top_min = i32(ln.min_len) - i32(ns * S);
+    let top_max = i32(ln.max_len) - i32(ns * S);
+    var w_lane = NO_BAND;
+    var w_blk = NO_BAND;
+    if BANDED {
+        w_lane = max(params.band, abs(ni - mi));
+        w_blk = max(params.band, max(abs(ni - i32(ln.max_len)), abs(ni - i32(ln.min_len))));
+    }
+    let r_base = ln.base;
+    let stride = params.ref_stride;
+
+    var row: array<f32, MAXM>;       // bottom row of the previous stripe, per query frame
+    var rs: array<f32, 256>;         // S × MAXD reference values of the stripe
+    var cur: array<f32, S>;          // the stripe's cells in the current column
+    var result = inf;
+    for (var s = 0u; s < ns; s++) {
+        let i0 = top + i32(s * S);
+        for (var k = 0u; k < S; k++) {
+            let i = i0 + i32(k);
+            for (var d = 0u; d < D; d++) {
+                var v = inf;
+                if i >= 0 {
+                    v = ref_data[r_base + (u32(i) * D + d) * stride];
+                }
+                rs[k * MAXD + d] = v;
+            }
+            // The origin D(−1, −1) = 0 enters through the virtual row just above row 0.
+            cur[k] = select(inf, 0.0, i == -1);
+        }
+        var jlo = 0;
+        var jhi = ni - 1;
+        var prev_hi = -1;            // the previous stripe wrote row[j] for j ≤ prev_hi
+        if s > 0u {
+            prev_hi = ni - 1;
+        }
+        if BANDED {
+            jlo = max(0, top_min + i32(s * S) - w_blk);
+            jhi = min(ni - 1, top_max + i32(s * S) + i32(S) - 1 + w_blk);
+            if s > 0u {
+                prev_hi = min(ni - 1, top_max + i32(s * S) - 1 + w_blk);
+            }
+        }
+        var diag = inf;
+        if s > 0u && jlo > 0 {
+            if ROW_IN_SCRATCH {
+                diag = scratch[row_index(t, jlo - 1, lane)];
+            } else {
+                diag = row[jlo - 1];
+            }
+        }
+        // ... or through the incoming diagonal when row 0 is the stripe's first row.
+        diag = select(diag, 0.0, i0 == 0);
+        var rowmin = inf;
+        for (var j = jlo; j <= jhi; j++) {
+            var up = inf;
+            if j <= prev_hi {
+                if ROW_IN_SCRATCH {
+                    up = scratch[row_index(t, j, lane)];
+                } else {
+                    up = row[j];
+                }
+            }
+            let up0 = up;
+            var qf: array<f32, MAXD>;
+            let qb = q.base + u32(j) * D;
+            for (var d = 0u; d < D; d++) {
+                qf[d] = query_value(qb + d);
+            }
+            var dg = diag;
+            for (var k = 0u; k < S; k++) {
+                var c = 0.0;
+                if QUAT {
+                    var sm = 0.0;
+                    var sp = 0.0;
+                    for (var d = 0u; d < D; d++) {
+                        let a = qf[d];
+                        let b = rs[k * MAXD + d];
+                        let e = a - b;
+                        let f = a + b;
+                        sm = fma(e, e, sm);
+                        sp = fma(f, f, sp);
+                    }
+                    c = min(sm, sp);
+                } else {
+                    for (var d = 0u; d < D; d++) {
+                        let e = qf[d] - rs[k * MAXD + d];
+                        c = fma(e, e, c);
+                    }
+                }
+                let left = cur[k];
+                // `up` is the only operand on the serial chain down the column: it goes
+                // last, so the chain is one min and one add per cell.
+                var v = c + min(min(left, dg), up);
+                if BANDED && abs(i0 + i32(k) - j) > w_lane {
+                    v = inf;
+                }
+                dg = left;
+                up = v;
+                cur[k] = v;
+            }
+            diag = up0;
+            let bottom = cur[S - 1u];
+            if ROW_IN_SCRATCH {
+                scratch[row_index(t, j, lane)] = bottom;
+            } else {
+                row[j] = bottom;
+            }
+            rowmin = min(rowmin, bottom);
+        }
+        result = cur[S - 1u];
+        // Costs only grow along a path, and every path crosses this stripe's last row
+        // (if that row is real for this lane).
+        if params.use_threshold != 0u && s + 1u < ns && i0 + i32(S) - 1 >= 0
+            && rowmin > q.threshold {
+            return inf;
+        }
+    }
+    if m == 0u {
+        return inf;
+    }
+    return result;
+}
+
+// The lane's reference: in grid mode lane `lane` of block `t % n_blocks`; in packed mode
+// the sorted position listed in the tile (NONE for an idle lane).
+fn tile_lane(t: u32, lane: u32) -> Lane {
+    if params.grid != 0u {
+        let blk = blocks[t % params.n_blocks];
+        return Lane(blk.base + lane, ref_len[blk.first + lane], blk.max_len, blk.min_len);
+    }
+    let o = t * (TILE_HEADER + WG);
+    let s = tiles[o + TILE_HEADER + lane];
+    var ln = Lane(0u, 0u, tiles[o + 1u], tiles[o + 2u]);
+    if s != NONE {
+        ln.base = blocks[s / WG].base + s % WG;
+        ln.m = ref_len[s];
+    }
+    return ln;
+}
+
+fn tile_query(t: u32) -> u32 {
+    if params.grid != 0u {
+        return params.q0 + t / params.n_blocks;
+    }
+    return tiles[t * (TILE_HEADER + WG)];
+}
+
+@compute @workgroup_size(WG)
+fn dtw_tiles(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lane: u32,
+) {
+    // No early return: overshooting workgroups (of a 2-D grid) redo the last tile and
+    // keep the lanes fully active.
+    let t_raw = wid.y * nwg.x + wid.x;
+    let live = t_raw < params.n_tiles;
+    let t = min(t_raw, params.n_tiles - 1u);
+    let q = queries[tile_query(t)];
+    let c = pair_cost(t, q, tile_lane(t, lane), lane);
+    if live {
+        out[t * WG + lane] = c;
+    }
+}

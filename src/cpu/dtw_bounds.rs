@@ -1,0 +1,129 @@
+//! CPU mirror of `shaders/dtw_bounds.wgsl`: lower bounds of the DTW cost, max(LB_Kim,
+//! LB_Keogh), and the per-reference envelopes they use. The envelopes are built on the
+//! host for both backends (at upload), so both bound with the same boxes.
+use crate::engine::{DtwOptions, FrameCost};
+
+/// Frames per envelope block: LB_Keogh's window box for a row is the union of the blocks
+/// the window touches, a slightly looser box than the exact window (still a valid bound)
+/// that costs a few block unions per row instead of a scan of the window.
+pub const ENVELOPE_BLOCK: usize = 4;
+
+/// Min/max boxes of one trajectory: per block of [`ENVELOPE_BLOCK`] frames, then one box
+/// over all frames. Layout: `[(block * dim + d) * 2] = min`, `[.. + 1] = max`; the whole-
+/// trajectory box follows the last block.
+///
+/// With `sign_continuous`, each frame is first negated where that makes it closer to the
+/// previous (already aligned) frame. The quaternion cost is blind to the sign of a frame,
+/// so bounds from these tighter boxes stay valid for it (and only for it).
+pub fn envelopes(frames: &[f32], dim: usize, sign_continuous: bool) -> Vec<f32> {
+    let aligned;
+    let frames = if sign_continuous {
+        aligned = align_signs(frames, dim);
+        &aligned[..]
+    } else {
+        frames
+    };
+    let m = frames.len() / dim;
+    let blocks = m.div_ceil(ENVELOPE_BLOCK);
+    let mut out = vec![0.0f32; (blocks + 1) * dim * 2];
+    for d in 0..dim {
+        let (mut gmin, mut gmax) = (f32::INFINITY, f32::NEG_INFINITY);
+        for b in 0..blocks {
+            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+            for f in b * ENVELOPE_BLOCK..((b + 1) * ENVELOPE_BLOCK).min(m) {
+                let v = frames[f * dim + d];
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+            out[(b * dim + d) * 2] = lo;
+            out[(b * dim + d) * 2 + 1] = hi;
+            gmin = gmin.min(lo);
+            gmax = gmax.max(hi);
+        }
+        out[(blocks * dim + d) * 2] = gmin;
+        out[(blocks * dim + d) * 2 + 1] = gmax;
+    }
+    out
+}
+
+/// Frames negated where needed so consecutive frames have a non-negative dot product.
+pub fn align_signs(frames: &[f32], dim: usize) -> Vec<f32> {
+    let mut out = frames.to_vec();
+    for f in 1..frames.len() / dim {
+        let (prev, cur) = out.split_at_mut(f * dim);
+        let prev = &prev[(f - 1) * dim..];
+        let cur = &mut cur[..dim];
+        let dot: f32 = prev.iter().zip(cur.iter()).map(|(a, b)| a * b).sum();
+        if dot < 0.0 {
+            cur.iter_mut().for_each(|v| *v = -*v);
+        }
+    }
+    out
+}
+
+/// Squared distance from `a` to the box (0 inside it).
+fn box_dist2(a: &[f32], lo: &[f32], hi: &[f32], sign: f32) -> f32 {
+    let mut s = 0.0f32;
+    for d in 0..a.len() {
+        let x = sign * a[d];
+        let e = (lo[d] - x).max(x - hi[d]).max(0.0);
+        s += e * e;
+    }
+    s
+}
+
+/// A lower bound of one frame's cost against any frame inside the box.
+fn row_bound(a: &[f32], lo: &[f32], hi: &[f32], cost: FrameCost) -> f32 {
+    match cost {
+        FrameCost::SquaredEuclidean => box_dist2(a, lo, hi, 1.0),
+        // Any b in the box: |a − b|² ≥ dist²(a, box) and |a + b|² ≥ dist²(−a, box).
+        FrameCost::Quaternion => box_dist2(a, lo, hi, 1.0).min(box_dist2(a, lo, hi, -1.0)),
+    }
+}
+
+/// max(LB_Kim, LB_Keogh) for query `q` and reference `r` (frames of `dim` values) whose
+/// [`envelopes`] are `env`: no warping path of the band costs less.
+pub fn lower_bound(q: &[f32], r: &[f32], env: &[f32], dim: usize, opts: &DtwOptions) -> f32 {
+    let n = q.len() / dim;
+    let m = r.len() / dim;
+    if n == 0 || m == 0 {
+        return 0.0;
+    }
+    let fr = |x: &[f32], i: usize| -> Vec<f32> { x[i * dim..(i + 1) * dim].to_vec() };
+    let cost = |a: &[f32], b: &[f32]| crate::cpu::dtw::frame_cost_dyn(a, b, opts.cost);
+    // LB_Kim: the first and the last cell lie on every path (one cell if both are 1 frame).
+    let mut kim = cost(&fr(q, 0), &fr(r, 0));
+    if n > 1 || m > 1 {
+        kim += cost(&fr(q, n - 1), &fr(r, m - 1));
+    }
+    // LB_Keogh: every query row is matched to at least one reference frame in its window.
+    let blocks = m.div_ceil(ENVELOPE_BLOCK);
+    let mut lo = vec![0.0f32; dim];
+    let mut hi = vec![0.0f32; dim];
+    let mut keogh = 0.0f32;
+    let w = opts.effective_band(n, m);
+    let whole = w.is_none_or(|w| w >= n.max(m));
+    for i in 0..n {
+        let a = &q[i * dim..(i + 1) * dim];
+        if whole {
+            for d in 0..dim {
+                lo[d] = env[(blocks * dim + d) * 2];
+                hi[d] = env[(blocks * dim + d) * 2 + 1];
+            }
+        } else {
+            let w = w.unwrap_or(usize::MAX);
+            let jlo = i.saturating_sub(w);
+            let jhi = (m - 1).min(i.saturating_add(w));
+            lo.fill(f32::INFINITY);
+            hi.fill(f32::NEG_INFINITY);
+            for b in jlo / ENVELOPE_BLOCK..=jhi / ENVELOPE_BLOCK {
+                for d in 0..dim {
+                    lo[d] = lo[d].min(env[(b * dim + d) * 2]);
+                    hi[d] = hi[d].max(env[(b * dim + d) * 2 + 1]);
+                }
+            }
+        }
+        keogh += row_bound(a, &lo, &hi, opts.cost);
+    }
+    kim.max(keogh)
+}

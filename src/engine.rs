@@ -1,0 +1,1035 @@
+//! The compute engine seen from the host logic: the [`Backend`] trait that the GPU
+//! (`gpu::GpuBackend`) and the CPU (`cpu::CpuBackend`) both implement, and the plain data
+//! it takes and returns. Nothing here names a wgpu type.
+use std::fmt;
+use std::str::FromStr;
+
+use glam::{Quat, Vec3};
+
+use crate::cpu::{CpuBackend, CpuRefs};
+use crate::gpu::{GpuBackend, GpuError, GpuOptions, GpuRefs};
+
+/// Bad input, detected before any work is done.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InputError {
+    #[error("{what}: {detail}")]
+    Invalid { what: &'static str, detail: String },
+    #[error("{what} holds a non-finite value at index {index}")]
+    NonFinite { what: &'static str, index: usize },
+    #[error("trajectory {index} of the {set} set is empty; DTW needs at least one frame")]
+    EmptyTrajectory { set: &'static str, index: usize },
+    #[error("queries have {query} dimensions per frame but the references have {reference}")]
+    DimensionMismatch { query: usize, reference: usize },
+    #[error("{what} index {index} is out of range (there are {len})")]
+    OutOfRange {
+        what: &'static str,
+        index: usize,
+        len: usize,
+    },
+}
+
+/// Any failure of a [`Backend`] call.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    #[error(transparent)]
+    Input(#[from] InputError),
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+    #[error("a reference set uploaded to the {uploaded} backend was used with the {used} backend")]
+    BackendMismatch {
+        uploaded: &'static str,
+        used: &'static str,
+    },
+}
+
+pub type Result<T, E = EngineError> = std::result::Result<T, E>;
+
+fn invalid(what: &'static str, detail: impl Into<String>) -> EngineError {
+    EngineError::Input(InputError::Invalid {
+        what,
+        detail: detail.into(),
+    })
+}
+
+fn check_finite(what: &'static str, values: &[f32]) -> Result<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(InputError::NonFinite { what, index }.into()),
+        None => Ok(()),
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Segment features
+
+/// A run of frames `start .. start + len` in a packed batch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct FrameRange {
+    pub start: u32,
+    pub len: u32,
+}
+
+/// A packed, ragged batch of segments: one wrist position and one unit quaternion (glam's
+/// xyzw order) per frame, and the frame range of each segment.
+#[derive(Clone, Copy, Debug)]
+pub struct SegmentBatch<'a> {
+    pub positions: &'a [Vec3],
+    pub rotations: &'a [Quat],
+    pub segments: &'a [FrameRange],
+    /// Frames per second, to turn per-frame differences into per-second rates.
+    pub fps: f32,
+}
+
+impl SegmentBatch<'_> {
+    /// Checks lengths, ranges, finiteness and the frame rate.
+    pub fn validate(&self) -> Result<()> {
+        if self.positions.len() != self.rotations.len() {
+            return Err(invalid(
+                "segment batch",
+                format!(
+                    "{} positions but {} rotations",
+                    self.positions.len(),
+                    self.rotations.len()
+                ),
+            ));
+        }
+        if !(self.fps.is_finite() && self.fps > 0.0) {
+            return Err(invalid(
+                "segment batch",
+                format!("frame rate must be positive, got {}", self.fps),
+            ));
+        }
+        let frames = self.positions.len() as u64;
+        for (i, s) in self.segments.iter().enumerate() {
+            if s.start as u64 + s.len as u64 > frames {
+                return Err(invalid(
+                    "segment batch",
+                    format!(
+                        "segment {i} covers frames {}..{} but the batch has {frames}",
+                        s.start,
+                        s.start as u64 + s.len as u64
+                    ),
+                ));
+            }
+        }
+        check_finite("segment positions", bytemuck::cast_slice(self.positions))?;
+        check_finite("segment rotations", bytemuck::cast_slice(self.rotations))?;
+        Ok(())
+    }
+}
+
+/// The six wrist features of one segment (METHOD.md §3), in units per second.
+///
+/// With `n` frames, `p` positions, `q` rotations and `r_t = q_t q_{t-1}^{-1}`:
+/// - `distance` = Σ_{t=1}^{n-1} |p_t − p_{t−1}|
+/// - `mean_orientation`: every `q_t` flipped into the hemisphere of `q_0`, summed and
+///   normalised (`q_0` if the sum vanishes; identity for an empty segment)
+/// - `mean_speed` = mean_{t=1}^{n-1} |p_t − p_{t−1}|·fps (0 if n < 2)
+/// - `mean_angular_speed` = mean_{t=1}^{n-1} angle(r_t)·fps with
+///   angle(r) = 2·atan2(|r.xyz|, |r.w|) (0 if n < 2)
+/// - `mean_acceleration` = mean_{t=1}^{n-2} |p_{t+1} − 2p_t + p_{t−1}|·fps² (0 if n < 3)
+/// - `mean_angular_acceleration` = mean_{t=2}^{n-1} |ω_t − ω_{t−1}|·fps, where
+///   ω_t = axis(r_t)·angle(r_t)·fps with r_t flipped to w ≥ 0 — the n − 2 differences of
+///   consecutive angular velocities (0 if n < 3)
+///
+/// Input quaternions are normalised before use.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SegmentFeatures {
+    pub distance: f32,
+    pub mean_orientation: Quat,
+    pub mean_speed: f32,
+    pub mean_angular_speed: f32,
+    pub mean_acceleration: f32,
+    pub mean_angular_acceleration: f32,
+}
+
+// ---------------------------------------------------------------------------------------
+// Class statistics
+
+/// N rows of F features with a class id per row, for [`Backend::class_stats`].
+#[derive(Clone, Copy, Debug)]
+pub struct FeatureTable<'a> {
+    /// Row-major, `classes.len() × n_features` values.
+    pub values: &'a [f32],
+    pub n_features: usize,
+    pub classes: &'a [u32],
+    pub n_classes: usize,
+}
+
+impl FeatureTable<'_> {
+    pub fn n_rows(&self) -> usize {
+        self.classes.len()
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let rows = self.classes.len();
+        let need = rows
+            .checked_mul(self.n_features)
+            .ok_or_else(|| invalid("feature table", "rows × features overflows"))?;
+        if self.values.len() != need {
+            return Err(invalid(
+                "feature table",
+                format!(
+                    "{} values for {rows} rows of {} features (need {need})",
+                    self.values.len(),
+                    self.n_features
+                ),
+            ));
+        }
+        if let Some((index, &c)) = self
+            .classes
+            .iter()
+            .enumerate()
+            .find(|(_, &c)| c as usize >= self.n_classes)
+        {
+            return Err(invalid(
+                "feature table",
+                format!(
+                    "row {index} has class {c} but there are {} classes",
+                    self.n_classes
+                ),
+            ));
+        }
+        check_finite("feature table values", self.values)
+    }
+
+    /// Row indices grouped by class (stable), with each class's `(start, count)` in that
+    /// order: what the reduction kernel walks.
+    pub fn class_order(&self) -> (Vec<u32>, Vec<(u32, u32)>) {
+        let mut counts = vec![0u32; self.n_classes];
+        for &c in self.classes {
+            counts[c as usize] += 1;
+        }
+        let mut ranges = Vec::with_capacity(self.n_classes);
+        let mut start = 0u32;
+        for &c in &counts {
+            ranges.push((start, c));
+            start += c;
+        }
+        let mut fill: Vec<u32> = ranges.iter().map(|r| r.0).collect();
+        let mut order = vec![0u32; self.classes.len()];
+        for (row, &c) in self.classes.iter().enumerate() {
+            order[fill[c as usize] as usize] = row as u32;
+            fill[c as usize] += 1;
+        }
+        (order, ranges)
+    }
+}
+
+/// Per (class, feature): count, mean and population standard deviation
+/// sqrt(Σ(f − μ)²/N), computed in two passes. An empty class has count 0, mean 0, std 0.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClassStats {
+    pub n_classes: usize,
+    pub n_features: usize,
+    /// Rows per class.
+    pub count: Vec<u32>,
+    /// `n_classes × n_features`, row-major by class.
+    pub mean: Vec<f32>,
+    /// `n_classes × n_features`, row-major by class.
+    pub std: Vec<f32>,
+}
+
+impl ClassStats {
+    pub fn mean(&self, class: usize, feature: usize) -> Option<f32> {
+        self.mean.get(class * self.n_features + feature).copied()
+    }
+
+    pub fn std(&self, class: usize, feature: usize) -> Option<f32> {
+        self.std.get(class * self.n_features + feature).copied()
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Trajectories and DTW
+
+/// A ragged set of trajectories with `dim` values per frame, stored frame after frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectories {
+    dim: usize,
+    data: Vec<f32>,
+    /// Frame offsets; trajectory `i` is frames `offsets[i] .. offsets[i + 1]`.
+    offsets: Vec<usize>,
+}
+
+/// The largest frame dimension the kernels are compiled for.
+pub const MAX_DIM: usize = 16;
+
+impl Trajectories {
+    /// An empty set of `dim`-dimensional trajectories (1 ≤ dim ≤ [`MAX_DIM`]).
+    pub fn new(dim: usize) -> Result<Self> {
+        if dim == 0 || dim > MAX_DIM {
+            return Err(invalid(
+                "trajectories",
+                format!("frame dimension must be 1..={MAX_DIM}, got {dim}"),
+            ));
+        }
+        Ok(Trajectories {
+            dim,
+            data: Vec::new(),
+            offsets: vec![0],
+        })
+    }
+
+    /// Appends one trajectory given as `frames × dim` values.
+    pub fn push(&mut self, frames: &[f32]) -> Result<()> {
+        if !frames.len().is_multiple_of(self.dim) {
+            return Err(invalid(
+                "trajectories",
+                format!(
+                    "{} values is not a whole number of {}-dimensional frames",
+                    frames.len(),
+                    self.dim
+                ),
+            ));
+        }
+        check_finite("trajectory values", frames)?;
+        self.data.extend_from_slice(frames);
+        self.offsets.push(self.data.len() / self.dim);
+        Ok(())
+    }
+
+    /// Appends one trajectory of unit quaternions (dim must be 4).
+    pub fn push_quats(&mut self, frames: &[Quat]) -> Result<()> {
+        if self.dim != 4 {
+            return Err(invalid(
+                "trajectories",
+                format!("quaternion frames need dim 4, the set has {}", self.dim),
+            ));
+        }
+        self.push(bytemuck::cast_slice(frames))
+    }
+
+    /// Builds a set from an iterator of `frames × dim` slices.
+    pub fn from_slices<'a>(dim: usize, items: impl IntoIterator<Item = &'a [f32]>) -> Result<Self> {
+        let mut t = Trajectories::new(dim)?;
+        for s in items {
+            t.push(s)?;
+        }
+        Ok(t)
+    }
+
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    pub fn len(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Frames of trajectory `i`.
+    pub fn frames_of(&self, i: usize) -> usize {
+        match (self.offsets.get(i), self.offsets.get(i + 1)) {
+            (Some(a), Some(b)) => b - a,
+            _ => 0,
+        }
+    }
+
+    /// The `frames × dim` values of trajectory `i` (empty if out of range).
+    pub fn get(&self, i: usize) -> &[f32] {
+        match (self.offsets.get(i), self.offsets.get(i + 1)) {
+            (Some(&a), Some(&b)) => &self.data[a * self.dim..b * self.dim],
+            _ => &[],
+        }
+    }
+
+    /// Every trajectory's frame count.
+    pub fn lengths(&self) -> Vec<u32> {
+        self.offsets
+            .windows(2)
+            .map(|w| (w[1] - w[0]) as u32)
+            .collect()
+    }
+
+    /// All values, trajectory after trajectory.
+    pub fn data(&self) -> &[f32] {
+        &self.data
+    }
+
+    pub fn offsets(&self) -> &[usize] {
+        &self.offsets
+    }
+
+    pub fn total_frames(&self) -> usize {
+        self.offsets.last().copied().unwrap_or(0)
+    }
+
+    /// Fails on the first empty trajectory (DTW is undefined for it).
+    pub fn check_nonempty(&self, set: &'static str) -> Result<()> {
+        match (0..self.len()).find(|&i| self.frames_of(i) == 0) {
+            Some(index) => Err(InputError::EmptyTrajectory { set, index }.into()),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The per-frame cost DTW accumulates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize)]
+pub enum FrameCost {
+    /// Σ_d (a_d − b_d)².
+    #[default]
+    SquaredEuclidean,
+    /// min(|a − b|², |a + b|²): q and −q are one rotation (dim should be 4).
+    Quaternion,
+}
+
+/// DTW settings (builder style: `DtwOptions::new().cost(..).band(..).normalize(true)`).
+///
+/// Step pattern (i−1, j), (i, j−1), (i−1, j−1), each cell's cost added once, so
+/// DTW(a, b) = min over warping paths of the summed frame costs.
+///
+/// Band: with half-width `w`, a query of `n` and a reference of `m` frames, cell (i, j) is
+/// allowed when |i − j| ≤ max(w, |n − m|). The widening by |n − m| guarantees that a path
+/// from (0, 0) to (n − 1, m − 1) exists and keeps the band symmetric in the two sequences.
+///
+/// Normalisation (the paper's Eq. 10): the distance is divided by the query's frame count.
+#[derive(Clone, Copy, Debug, PartialEq, Default, serde::Serialize)]
+pub struct DtwOptions {
+    pub cost: FrameCost,
+    pub band: Option<u32>,
+    pub normalize: bool,
+}
+
+impl DtwOptions {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn cost(mut self, cost: FrameCost) -> Self {
+        self.cost = cost;
+        self
+    }
+
+    pub fn band(mut self, half_width: u32) -> Self {
+        self.band = Some(half_width);
+        self
+    }
+
+    pub fn no_band(mut self) -> Self {
+        self.band = None;
+        self
+    }
+
+    pub fn normalize(mut self, on: bool) -> Self {
+        self.normalize = on;
+        self
+    }
+
+    /// The band half-width actually used for an `n × m` pair (`None`: unbanded).
+    pub fn effective_band(&self, n: usize, m: usize) -> Option<usize> {
+        self.band.map(|w| (w as usize).max(n.abs_diff(m)))
+    }
+
+    /// Turns a raw accumulated cost into the reported distance.
+    pub fn finish(&self, raw: f32, query_frames: usize) -> f32 {
+        if self.normalize && query_frames > 0 {
+            raw / query_frames as f32
+        } else {
+            raw
+        }
+    }
+}
+
+/// Which (query, reference) pairs [`Backend::dtw`] computes.
+#[derive(Clone, Copy, Debug)]
+pub enum Pairs<'a> {
+    /// Every query against every reference: a Q × R row-major matrix.
+    Matrix,
+    /// These (query, reference) pairs, results in the same order.
+    List(&'a [(u32, u32)]),
+}
+
+/// A warping path from (0, 0) to (n − 1, m − 1) as (query frame, reference frame) cells.
+///
+/// Backtracking from the end takes the predecessor with the smallest accumulated cost;
+/// ties prefer the diagonal (i−1, j−1), then (i−1, j), then (i, j−1). Both backends use
+/// this rule, so they return the same path.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WarpPath {
+    pub cells: Vec<(u32, u32)>,
+    /// The pair's distance (normalised if the options say so).
+    pub distance: f32,
+}
+
+/// One retrieved reference.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Neighbor {
+    pub index: u32,
+    pub distance: f32,
+}
+
+/// How much work top-k retrieval avoided.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct PruneStats {
+    /// Query × reference pairs in the problem.
+    pub pairs: u64,
+    /// Pairs never warped because their lower bound exceeded the k-th best so far.
+    pub pruned_by_bound: u64,
+    /// Pairs whose warping stopped early (every path already cost more than the k-th best).
+    pub abandoned: u64,
+    /// Pairs warped to the end.
+    pub completed: u64,
+    /// Batches sent to the backend.
+    pub rounds: u32,
+}
+
+/// The k nearest references of every query, nearest first (ties by reference index).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TopK {
+    pub neighbors: Vec<Vec<Neighbor>>,
+    pub stats: PruneStats,
+}
+
+/// What a resident (uploaded) reference set can say about itself.
+pub trait ReferenceSet: Send + Sync {
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn dim(&self) -> usize;
+    /// Frame count of reference `i` (original order).
+    fn frames_of(&self, i: usize) -> usize;
+}
+
+/// Relative margin that covers float rounding in the comparison "lower bound > best so
+/// far" for an `n × m` pair: both sides are sums of at most n + m non-negative terms.
+pub fn bound_margin(n: usize, m: usize) -> f32 {
+    1.0 + 4.0 * (n + m) as f32 * f32::EPSILON
+}
+
+/// The compute engine. Every method has the same meaning on both backends; the GPU and CPU
+/// results agree to float rounding (see the tests).
+pub trait Backend: Send + Sync {
+    /// The backend's resident form of a reference set.
+    type Refs: ReferenceSet;
+
+    /// "gpu" or "cpu".
+    fn name(&self) -> &'static str;
+
+    /// The six features of every segment of a batch.
+    fn segment_features(&self, batch: &SegmentBatch<'_>) -> Result<Vec<SegmentFeatures>>;
+
+    /// Count, mean and standard deviation per (class, feature).
+    fn class_stats(&self, table: &FeatureTable<'_>) -> Result<ClassStats>;
+
+    /// Uploads a reference set once, to be reused by many calls.
+    fn upload(&self, refs: &Trajectories) -> Result<Self::Refs>;
+
+    /// DTW distances of the chosen (query, reference) pairs.
+    fn dtw(
+        &self,
+        queries: &Trajectories,
+        refs: &Self::Refs,
+        pairs: Pairs<'_>,
+        opts: &DtwOptions,
+    ) -> Result<Vec<f32>>;
+
+    /// DTW distances of every pair i < j of one resident set, in the order
+    /// (0,1), (0,2), …, (0,n−1), (1,2), … (like SciPy's condensed `pdist`); with
+    /// normalisation, trajectory i is the query.
+    fn dtw_all_pairs(&self, set: &Self::Refs, opts: &DtwOptions) -> Result<Vec<f32>>;
+
+    /// Warping paths (and distances) of the chosen pairs.
+    fn warping_paths(
+        &self,
+        queries: &Trajectories,
+        refs: &Self::Refs,
+        pairs: &[(u32, u32)],
+        opts: &DtwOptions,
+    ) -> Result<Vec<WarpPath>>;
+
+    /// Lower bounds of the raw (unnormalised) DTW cost for every query × reference,
+    /// row-major: max(LB_Kim, LB_Keogh) with envelopes over the band.
+    fn lower_bounds(
+        &self,
+        queries: &Trajectories,
+        refs: &Self::Refs,
+        opts: &DtwOptions,
+    ) -> Result<Vec<f32>>;
+
+    /// Raw DTW costs of the chosen pairs, abandoning a pair (result +∞) as soon as every
+    /// path costs more than its query's `thresholds[q]`. A pair whose cost is at most the
+    /// threshold is always returned exactly.
+    fn dtw_bounded(
+        &self,
+        queries: &Trajectories,
+        refs: &Self::Refs,
+        pairs: &[(u32, u32)],
+        thresholds: &[f32],
+        opts: &DtwOptions,
+    ) -> Result<Vec<f32>>;
+
+    /// The `k` nearest references of every query: exact (the same as ranking every DTW
+    /// distance), but most references are rejected by their lower bound or abandoned
+    /// mid-warp. Candidates are visited in order of lower bound, in rounds of growing size.
+    fn top_k(
+        &self,
+        queries: &Trajectories,
+        refs: &Self::Refs,
+        k: usize,
+        opts: &DtwOptions,
+    ) -> Result<TopK> {
+        top_k_by_rounds(self, queries, refs, k, opts)
+    }
+}
+
+/// Best-k list of one query, sorted by (reported distance, index) like the exhaustive
+/// ranking; the raw cost is kept for the abandoning threshold.
+#[derive(Clone, Debug, Default)]
+struct Best {
+    k: usize,
+    items: Vec<(f32, u32, f32)>,
+}
+
+impl Best {
+    fn offer(&mut self, raw: f32, reported: f32, index: u32) {
+        if self.k == 0 || !raw.is_finite() {
+            return;
+        }
+        let pos = self
+            .items
+            .partition_point(|&(d, i, _)| (d, i) < (reported, index));
+        if pos < self.k {
+            self.items.insert(pos, (reported, index, raw));
+            self.items.truncate(self.k);
+        }
+    }
+
+    /// The raw cost above which a candidate cannot enter the list. Inflated by a few ulps:
+    /// normalising may map a slightly larger raw cost onto the same reported distance,
+    /// and such a candidate could still win its tie by index.
+    fn threshold(&self) -> f32 {
+        if self.items.len() < self.k {
+            return f32::INFINITY;
+        }
+        let worst = self.items.iter().fold(0.0f32, |m, x| m.max(x.2));
+        worst * (1.0 + 8.0 * f32::EPSILON)
+    }
+}
+
+/// Sorts `distances` (one query's row) and keeps the `k` best, ties by index: the
+/// exhaustive answer top-k retrieval must equal.
+pub fn select_top_k(distances: &[f32], k: usize) -> Vec<Neighbor> {
+    let mut idx: Vec<u32> = (0..distances.len() as u32).collect();
+    idx.sort_by(|&a, &b| {
+        distances[a as usize]
+            .total_cmp(&distances[b as usize])
+            .then(a.cmp(&b))
+    });
+    idx.into_iter()
+        .take(k)
+        .map(|i| Neighbor {
+            index: i,
+            distance: distances[i as usize],
+        })
+        .collect()
+}
+
+fn top_k_by_rounds<B: Backend + ?Sized>(
+    backend: &B,
+    queries: &Trajectories,
+    refs: &B::Refs,
+    k: usize,
+    opts: &DtwOptions,
+) -> Result<TopK> {
+    let nq = queries.len();
+    let nr = refs.len();
+    let mut stats = PruneStats {
+        pairs: nq as u64 * nr as u64,
+        ..Default::default()
+    };
+    if nq == 0 || nr == 0 || k == 0 {
+        return Ok(TopK {
+            neighbors: vec![Vec::new(); nq],
+            stats: PruneStats {
+                pruned_by_bound: stats.pairs,
+                ..stats
+            },
+        });
+    }
+    let lbs = backend.lower_bounds(queries, refs, opts)?;
+    // Each query's references in increasing lower bound (ties by index).
+    let orders: Vec<Vec<u32>> = (0..nq)
+        .map(|q| {
+            let row = &lbs[q * nr..(q + 1) * nr];
+            let mut o: Vec<u32> = (0..nr as u32).collect();
+            o.sort_by(|&a, &b| row[a as usize].total_cmp(&row[b as usize]).then(a.cmp(&b)));
+            o
+        })
+        .collect();
+    let mut best: Vec<Best> = (0..nq)
+        .map(|_| Best {
+            k,
+            items: Vec::new(),
+        })
+        .collect();
+    let mut next = vec![0usize; nq];
+    let mut done = vec![false; nq];
+    let mut batch = k.max(16);
+    loop {
+        let mut pairs = Vec::new();
+        let mut thresholds = vec![f32::INFINITY; nq];
+        for q in 0..nq {
+            if done[q] {
+                continue;
+            }
+            let thr = best[q].threshold();
+            thresholds[q] = thr;
+            let n = queries.frames_of(q);
+            let mut taken = 0;
+            while next[q] < nr && taken < batch {
+                let r = orders[q][next[q]];
+                let lb = lbs[q * nr + r as usize];
+                if lb > thr * bound_margin(n, refs.frames_of(r as usize)) {
+                    // Sorted by bound: every later candidate is rejected too.
+                    next[q] = nr;
+                    break;
+                }
+                pairs.push((q as u32, r));
+                next[q] += 1;
+                taken += 1;
+            }
+            if next[q] >= nr && taken == 0 {
+                done[q] = true;
+            }
+        }
+        if pairs.is_empty() {
+            break;
+        }
+        stats.rounds += 1;
+        let raw = backend.dtw_bounded(queries, refs, &pairs, &thresholds, opts)?;
+        for (&(q, r), &c) in pairs.iter().zip(&raw) {
+            if c.is_finite() {
+                stats.completed += 1;
+                let d = opts.finish(c, queries.frames_of(q as usize));
+                best[q as usize].offer(c, d, r);
+            } else {
+                stats.abandoned += 1;
+            }
+        }
+        batch = batch.saturating_mul(4);
+    }
+    stats.pruned_by_bound = stats.pairs - stats.completed - stats.abandoned;
+    let neighbors = best
+        .into_iter()
+        .map(|b| {
+            b.items
+                .into_iter()
+                .map(|(d, i, _)| Neighbor {
+                    index: i,
+                    distance: d,
+                })
+                .collect()
+        })
+        .collect();
+    Ok(TopK { neighbors, stats })
+}
+
+// ---------------------------------------------------------------------------------------
+// Choosing a backend at run time
+
+/// What `--backend` asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum BackendChoice {
+    /// Any GPU adapter (lavapipe included); the CPU backend if there is none.
+    #[default]
+    Auto,
+    /// A GPU adapter or an error.
+    Gpu,
+    /// The CPU backend; wgpu is never touched.
+    Cpu,
+}
+
+impl FromStr for BackendChoice {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "auto" => Ok(BackendChoice::Auto),
+            "gpu" => Ok(BackendChoice::Gpu),
+            "cpu" => Ok(BackendChoice::Cpu),
+            other => Err(format!(
+                "unknown backend {other:?} (expected auto, gpu or cpu)"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for BackendChoice {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            BackendChoice::Auto => "auto",
+            BackendChoice::Gpu => "gpu",
+            BackendChoice::Cpu => "cpu",
+        })
+    }
+}
+
+/// A backend chosen at run time.
+pub enum AnyBackend {
+    Gpu(GpuBackend),
+    Cpu(CpuBackend),
+}
+
+/// A reference set resident on whichever backend uploaded it.
+pub enum AnyRefs {
+    Gpu(GpuRefs),
+    Cpu(CpuRefs),
+}
+
+impl ReferenceSet for AnyRefs {
+    fn len(&self) -> usize {
+        match self {
+            AnyRefs::Gpu(r) => r.len(),
+            AnyRefs::Cpu(r) => r.len(),
+        }
+    }
+
+    fn dim(&self) -> usize {
+        match self {
+            AnyRefs::Gpu(r) => r.dim(),
+            AnyRefs::Cpu(r) => r.dim(),
+        }
+    }
+
+    fn frames_of(&self, i: usize) -> usize {
+        match self {
+            AnyRefs::Gpu(r) => r.frames_of(i),
+            AnyRefs::Cpu(r) => r.frames_of(i),
+        }
+    }
+}
+
+impl AnyBackend {
+    /// Opens the backend `choice` asks for. With `Auto` and no usable adapter this returns
+    /// the CPU backend and, as the second value, the one-line reason to warn about.
+    pub fn open(choice: BackendChoice, opts: &GpuOptions) -> Result<(AnyBackend, Option<String>)> {
+        match choice {
+            BackendChoice::Cpu => Ok((AnyBackend::Cpu(CpuBackend::new()), None)),
+            BackendChoice::Gpu => Ok((AnyBackend::Gpu(GpuBackend::open(opts)?), None)),
+            BackendChoice::Auto => match GpuBackend::open(opts) {
+                Ok(g) => Ok((AnyBackend::Gpu(g), None)),
+                Err(e) => Ok((
+                    AnyBackend::Cpu(CpuBackend::new()),
+                    Some(format!("no usable GPU ({e}); using the CPU backend")),
+                )),
+            },
+        }
+    }
+
+    pub fn as_gpu(&self) -> Option<&GpuBackend> {
+        match self {
+            AnyBackend::Gpu(g) => Some(g),
+            AnyBackend::Cpu(_) => None,
+        }
+    }
+}
+
+fn mismatch(uploaded: &'static str, used: &'static str) -> EngineError {
+    EngineError::BackendMismatch { uploaded, used }
+}
+
+/// Forwards a call to the backend that matches the reference set.
+macro_rules! with_refs {
+    ($self:expr, $refs:expr, |$b:ident, $r:ident| $body:expr) => {
+        match ($self, $refs) {
+            (AnyBackend::Gpu($b), AnyRefs::Gpu($r)) => $body,
+            (AnyBackend::Cpu($b), AnyRefs::Cpu($r)) => $body,
+            (AnyBackend::Gpu(_), AnyRefs::Cpu(_)) => Err(mismatch("cpu", "gpu")),
+            (AnyBackend::Cpu(_), AnyRefs::Gpu(_)) => Err(mismatch("gpu", "cpu")),
+        }
+    };
+}
+
+impl Backend for AnyBackend {
+    type Refs = AnyRefs;
+
+    fn name(&self) -> &'static str {
+        match self {
+            AnyBackend::Gpu(b) => b.name(),
+            AnyBackend::Cpu(b) => b.name(),
+        }
+    }
+
+    fn segment_features(&self, batch: &SegmentBatch<'_>) -> Result<Vec<SegmentFeatures>> {
+        match self {
+            AnyBackend::Gpu(b) => b.segment_features(batch),
+            AnyBackend::Cpu(b) => b.segment_features(batch),
+        }
+    }
+
+    fn class_stats(&self, table: &FeatureTable<'_>) -> Result<ClassStats> {
+        match self {
+            AnyBackend::Gpu(b) => b.class_stats(table),
+            AnyBackend::Cpu(b) => b.class_stats(table),
+        }
+    }
+
+    fn upload(&self, refs: &Trajectories) -> Result<AnyRefs> {
+        match self {
+            AnyBackend::Gpu(b) => b.upload(refs).map(AnyRefs::Gpu),
+            AnyBackend::Cpu(b) => b.upload(refs).map(AnyRefs::Cpu),
+        }
+    }
+
+    fn dtw(
+        &self,
+        queries: &Trajectories,
+        refs: &AnyRefs,
+        pairs: Pairs<'_>,
+        opts: &DtwOptions,
+    ) -> Result<Vec<f32>> {
+        with_refs!(self, refs, |b, r| b.dtw(queries, r, pairs, opts))
+    }
+
+    fn dtw_all_pairs(&self, set: &AnyRefs, opts: &DtwOptions) -> Result<Vec<f32>> {
+        with_refs!(self, set, |b, r| b.dtw_all_pairs(r, opts))
+    }
+
+    fn warping_paths(
+        &self,
+        queries: &Trajectories,
+        refs: &AnyRefs,
+        pairs: &[(u32, u32)],
+        opts: &DtwOptions,
+    ) -> Result<Vec<WarpPath>> {
+        with_refs!(self, refs, |b, r| b.warping_paths(queries, r, pairs, opts))
+    }
+
+    fn lower_bounds(
+        &self,
+        queries: &Trajectories,
+        refs: &AnyRefs,
+        opts: &DtwOptions,
+    ) -> Result<Vec<f32>> {
+        with_refs!(self, refs, |b, r| b.lower_bounds(queries, r, opts))
+    }
+
+    fn dtw_bounded(
+        &self,
+        queries: &Trajectories,
+        refs: &AnyRefs,
+        pairs: &[(u32, u32)],
+        thresholds: &[f32],
+        opts: &DtwOptions,
+    ) -> Result<Vec<f32>> {
+        with_refs!(self, refs, |b, r| b
+            .dtw_bounded(queries, r, pairs, thresholds, opts))
+    }
+}
+
+/// Checks shared by both backends' DTW entry points.
+pub fn check_dtw_inputs<R: ReferenceSet + ?Sized>(queries: &Trajectories, refs: &R) -> Result<()> {
+    if !queries.is_empty() && !refs.is_empty() && queries.dim() != refs.dim() {
+        return Err(InputError::DimensionMismatch {
+            query: queries.dim(),
+            reference: refs.dim(),
+        }
+        .into());
+    }
+    queries.check_nonempty("query")
+}
+
+/// Checks a pair list against the set sizes.
+pub fn check_pairs(pairs: &[(u32, u32)], nq: usize, nr: usize) -> Result<()> {
+    for &(q, r) in pairs {
+        if q as usize >= nq {
+            return Err(InputError::OutOfRange {
+                what: "query",
+                index: q as usize,
+                len: nq,
+            }
+            .into());
+        }
+        if r as usize >= nr {
+            return Err(InputError::OutOfRange {
+                what: "reference",
+                index: r as usize,
+                len: nr,
+            }
+            .into());
+        }
+    }
+    Ok(())
+}
+
+/// Seeded synthetic trajectories for tests and benchmarks.
+pub mod synthetic {
+    use glam::{Quat, Vec3};
+
+    use crate::rng::Rng;
+
+    /// A smooth random walk of unit quaternions, like a wrist's orientation: it starts
+    /// within ~45° of a common rest orientation and turns with an angular velocity that
+    /// drifts smoothly (an Ornstein–Uhlenbeck process, up to a few rad/s at 60 fps), so
+    /// neighbouring frames are close and different trajectories differ in shape — not
+    /// white noise, which would make lower-bound pruning look unrealistically good or bad.
+    pub fn wrist_orientations(rng: &mut Rng, frames: usize) -> Vec<Quat> {
+        let rest = Quat::from_rotation_x(-0.6) * Quat::from_rotation_z(0.3);
+        let axis = random_unit(rng);
+        let mut q = (Quat::from_axis_angle(axis, rng.range_f32(0.0, 0.8)) * rest).normalize();
+        let mut omega = random_unit(rng) * rng.range_f32(0.0, 3.0);
+        let dt = 1.0 / 60.0;
+        let mut out = Vec::with_capacity(frames);
+        for _ in 0..frames {
+            out.push(q);
+            let kick = Vec3::new(
+                rng.normal() as f32,
+                rng.normal() as f32,
+                rng.normal() as f32,
+            );
+            omega = omega * 0.95 + kick * 0.6;
+            let step = omega * dt;
+            let angle = step.length();
+            if angle > 0.0 {
+                q = (Quat::from_axis_angle(step / angle, angle) * q).normalize();
+            }
+        }
+        // Capture systems pick the sign of each quaternion freely.
+        for p in out.iter_mut() {
+            if rng.next_f32() < 0.05 {
+                *p = -*p;
+            }
+        }
+        out
+    }
+
+    /// A smooth wrist path (positions in metres) matching [`wrist_orientations`].
+    pub fn wrist_positions(rng: &mut Rng, frames: usize) -> Vec<Vec3> {
+        let mut p = Vec3::new(
+            rng.range_f32(-0.3, 0.3),
+            rng.range_f32(0.8, 1.4),
+            rng.range_f32(0.1, 0.5),
+        );
+        let mut v = Vec3::ZERO;
+        let mut out = Vec::with_capacity(frames);
+        for _ in 0..frames {
+            out.push(p);
+            let kick = Vec3::new(
+                rng.normal() as f32,
+                rng.normal() as f32,
+                rng.normal() as f32,
+            );
+            v = v * 0.9 + kick * 0.02;
+            p += v;
+        }
+        out
+    }
+
+    fn random_unit(rng: &mut Rng) -> Vec3 {
+        loop {
+            let v = Vec3::new(
+                rng.range_f32(-1.0, 1.0),
+                rng.range_f32(-1.0, 1.0),
+                rng.range_f32(-1.0, 1.0),
+            );
+            let l = v.length();
+            if l > 1e-3 && l <= 1.0 {
+                return v / l;
+            }
+        }
+    }
+}

@@ -1,0 +1,172 @@
+//! Host side of `shaders/features.wgsl`: packs segments into chunks whose frames fit one
+//! binding, dispatches one invocation per segment and unpacks the features.
+use bytemuck::{Pod, Zeroable};
+use glam::Quat;
+
+use crate::engine::{EngineError, FrameRange, SegmentBatch, SegmentFeatures};
+use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource};
+
+pub(crate) const FEATURES_SHADER: ShaderSource = ShaderSource {
+    name: "features.wgsl",
+    source: include_str!("../../shaders/features.wgsl"),
+};
+
+/// twin: `FeatureParams` in shaders/features.wgsl
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct FeatureParams {
+    n_segments: u32,
+    fps: f32,
+    _pad: [u32; 2],
+}
+
+/// twin: `FeatureOut` in shaders/features.wgsl
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct FeatureOut {
+    distance: f32,
+    q: [f32; 4],
+    mean_speed: f32,
+    mean_angular_speed: f32,
+    mean_acceleration: f32,
+    mean_angular_acceleration: f32,
+    _pad: [f32; 3],
+}
+
+/// Invocations per workgroup: a few subgroups' worth, since segments are independent.
+fn workgroup_size(gpu: &Gpu) -> u32 {
+    let l = gpu.limits();
+    (l.lanes() * 4)
+        .min(256)
+        .min(l.max_compute_invocations_per_workgroup)
+        .min(l.max_compute_workgroup_size_x)
+        .max(1)
+}
+
+pub(crate) fn segment_features(
+    gpu: &Gpu,
+    batch: &SegmentBatch<'_>,
+) -> Result<Vec<SegmentFeatures>, EngineError> {
+    let segs = batch.segments;
+    let mut out = Vec::with_capacity(segs.len());
+    if segs.is_empty() {
+        return Ok(out);
+    }
+    let wg = workgroup_size(gpu);
+    let pipeline = gpu.pipeline(FEATURES_SHADER, "segment_features", &[("WG", wg as f64)])?;
+    let bind = gpu.limits().max_binding().min(u32::MAX as u64 * 4);
+    // The rotation buffer (16 bytes a frame) is the largest per frame.
+    let max_frames = bind / 16;
+    let max_segs = (bind / std::mem::size_of::<FeatureOut>() as u64)
+        .min(gpu.max_groups_per_dispatch() * wg as u64);
+    let mut i = 0;
+    while i < segs.len() {
+        let start = i;
+        let mut frames = 0u64;
+        while i < segs.len() && ((i - start) as u64) < max_segs {
+            if frames + segs[i].len as u64 > max_frames {
+                break;
+            }
+            frames += segs[i].len as u64;
+            i += 1;
+        }
+        if i == start {
+            return Err(GpuError::TooLarge {
+                what: format!("segment {i} ({} frames)", segs[i].len),
+                needed: segs[i].len as u64 * 16,
+                limit_name: "max_storage_buffer_binding_size",
+                limit: bind,
+            }
+            .into());
+        }
+        out.extend(run_chunk(
+            gpu,
+            &pipeline,
+            batch,
+            &segs[start..i],
+            frames,
+            wg,
+        )?);
+    }
+    Ok(out)
+}
+
+fn run_chunk(
+    gpu: &Gpu,
+    pipeline: &wgpu::ComputePipeline,
+    batch: &SegmentBatch<'_>,
+    segs: &[FrameRange],
+    frames: u64,
+    wg: u32,
+) -> Result<Vec<SegmentFeatures>, EngineError> {
+    // Pack the chunk's segments back to back (overlapping segments are simply copied).
+    let mut pos = Vec::with_capacity(frames as usize * 3);
+    let mut rot: Vec<[f32; 4]> = Vec::with_capacity(frames as usize);
+    let mut local = Vec::with_capacity(segs.len());
+    for s in segs {
+        let r = s.start as usize..(s.start + s.len) as usize;
+        local.push([rot.len() as u32, s.len]);
+        for p in &batch.positions[r.clone()] {
+            pos.extend_from_slice(&p.to_array());
+        }
+        rot.extend(batch.rotations[r].iter().map(|q| q.to_array()));
+    }
+    let count = segs.len() as u32;
+    let groups = gpu
+        .grid(count.div_ceil(wg))
+        .ok_or_else(|| GpuError::TooLarge {
+            what: format!("{count} segments"),
+            needed: count as u64,
+            limit_name: "max_compute_workgroups_per_dimension²",
+            limit: gpu.max_groups_per_dispatch(),
+        })?;
+    let params = FeatureParams {
+        n_segments: count,
+        fps: batch.fps,
+        _pad: [0; 2],
+    };
+    let out_bytes = count as u64 * std::mem::size_of::<FeatureOut>() as u64;
+    let context = "computing segment features";
+    let (encoder, out_buf) = gpu.scoped(context, || -> Result<_, GpuError> {
+        let uniform = gpu.uniform_buffer("feature params", &params)?;
+        let p = gpu.storage_buffer(
+            "positions",
+            bytemuck::cast_slice(&pos),
+            wgpu::BufferUsages::empty(),
+        )?;
+        let r = gpu.storage_buffer(
+            "rotations",
+            bytemuck::cast_slice(&rot),
+            wgpu::BufferUsages::empty(),
+        )?;
+        let s = gpu.storage_buffer(
+            "segments",
+            bytemuck::cast_slice(&local),
+            wgpu::BufferUsages::empty(),
+        )?;
+        let out_buf = gpu.output_buffer("features", out_bytes)?;
+        let mut encoder = gpu.encoder(context);
+        gpu.record(
+            &mut encoder,
+            &Dispatch {
+                pipeline,
+                buffers: &[&uniform, &p, &r, &s, &out_buf],
+                groups,
+            },
+        );
+        Ok((encoder, out_buf))
+    })??;
+    let bytes = gpu.submit_and_read(context, encoder, &[(&out_buf, out_bytes)])?;
+    let raw: &[FeatureOut] = bytemuck::cast_slice(bytes.first().map_or(&[][..], |b| b.as_slice()));
+    Ok(raw
+        .iter()
+        .map(|o| SegmentFeatures {
+            distance: o.distance,
+            mean_orientation: Quat::from_array(o.q),
+            mean_speed: o.mean_speed,
+            mean_angular_speed: o.mean_angular_speed,
+            mean_acceleration: o.mean_acceleration,
+            mean_angular_acceleration: o.mean_angular_acceleration,
+        })
+        .collect())
+}

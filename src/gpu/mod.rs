@@ -1,0 +1,152 @@
+//! The GPU backend: one [`Gpu`] context, and for every kernel under `shaders/` a module
+//! that uploads its inputs, dispatches it within the adapter's limits and reads it back.
+pub mod class_stats;
+pub mod context;
+pub mod dtw;
+pub mod dtw_bounds;
+pub mod dtw_path;
+pub mod features;
+
+use std::sync::Arc;
+
+pub use context::{
+    list_adapters, AdapterSummary, Gpu, GpuError, GpuOptions, KernelLimits, LimitOverrides,
+};
+pub use dtw::GpuRefs;
+
+use crate::cpu::check_thresholds;
+use crate::engine::{
+    check_dtw_inputs, check_pairs, Backend, ClassStats, DtwOptions, EngineError, FeatureTable,
+    Pairs, ReferenceSet, Result, SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
+};
+use dtw::TileKernel;
+
+/// The GPU backend over a shared [`Gpu`].
+#[derive(Clone)]
+pub struct GpuBackend {
+    gpu: Arc<Gpu>,
+}
+
+impl GpuBackend {
+    /// Opens an adapter as `opts` say.
+    pub fn open(opts: &GpuOptions) -> Result<Self, GpuError> {
+        Ok(GpuBackend {
+            gpu: Arc::new(Gpu::new(opts)?),
+        })
+    }
+
+    /// Runs on an existing context (tests share one).
+    pub fn with_gpu(gpu: Arc<Gpu>) -> Self {
+        GpuBackend { gpu }
+    }
+
+    pub fn gpu(&self) -> &Gpu {
+        &self.gpu
+    }
+
+    fn check_owner(&self, refs: &GpuRefs) -> Result<()> {
+        if refs.owner != Arc::as_ptr(&self.gpu) as usize {
+            return Err(EngineError::Input(crate::engine::InputError::Invalid {
+                what: "reference set",
+                detail: "was uploaded to a different GPU context".into(),
+            }));
+        }
+        Ok(())
+    }
+}
+
+impl Backend for GpuBackend {
+    type Refs = GpuRefs;
+
+    fn name(&self) -> &'static str {
+        "gpu"
+    }
+
+    fn segment_features(&self, batch: &SegmentBatch<'_>) -> Result<Vec<SegmentFeatures>> {
+        batch.validate()?;
+        features::segment_features(&self.gpu, batch)
+    }
+
+    fn class_stats(&self, table: &FeatureTable<'_>) -> Result<ClassStats> {
+        table.validate()?;
+        class_stats::class_stats(&self.gpu, table)
+    }
+
+    fn upload(&self, refs: &Trajectories) -> Result<GpuRefs> {
+        dtw::upload(&self.gpu, refs)
+    }
+
+    fn dtw(
+        &self,
+        queries: &Trajectories,
+        refs: &GpuRefs,
+        pairs: Pairs<'_>,
+        opts: &DtwOptions,
+    ) -> Result<Vec<f32>> {
+        self.check_owner(refs)?;
+        check_dtw_inputs(queries, refs)?;
+        let nr = refs.len();
+        match pairs {
+            Pairs::Matrix => {
+                let mut raw = dtw::matrix(&self.gpu, TileKernel::Dtw, queries, refs, opts)?;
+                for (k, v) in raw.iter_mut().enumerate() {
+                    *v = opts.finish(*v, queries.frames_of(k / nr.max(1)));
+                }
+                Ok(raw)
+            }
+            Pairs::List(list) => {
+                check_pairs(list, queries.len(), nr)?;
+                let raw = dtw::pair_list(&self.gpu, queries, refs, list, None, opts)?;
+                Ok(list
+                    .iter()
+                    .zip(raw)
+                    .map(|(&(q, _), c)| opts.finish(c, queries.frames_of(q as usize)))
+                    .collect())
+            }
+        }
+    }
+
+    fn dtw_all_pairs(&self, set: &GpuRefs, opts: &DtwOptions) -> Result<Vec<f32>> {
+        self.check_owner(set)?;
+        dtw::all_pairs(&self.gpu, set, opts)
+    }
+
+    fn warping_paths(
+        &self,
+        queries: &Trajectories,
+        refs: &GpuRefs,
+        pairs: &[(u32, u32)],
+        opts: &DtwOptions,
+    ) -> Result<Vec<WarpPath>> {
+        self.check_owner(refs)?;
+        check_dtw_inputs(queries, refs)?;
+        check_pairs(pairs, queries.len(), refs.len())?;
+        dtw_path::warping_paths(&self.gpu, queries, refs, pairs, opts)
+    }
+
+    fn lower_bounds(
+        &self,
+        queries: &Trajectories,
+        refs: &GpuRefs,
+        opts: &DtwOptions,
+    ) -> Result<Vec<f32>> {
+        self.check_owner(refs)?;
+        check_dtw_inputs(queries, refs)?;
+        dtw::matrix(&self.gpu, TileKernel::Bounds, queries, refs, opts)
+    }
+
+    fn dtw_bounded(
+        &self,
+        queries: &Trajectories,
+        refs: &GpuRefs,
+        pairs: &[(u32, u32)],
+        thresholds: &[f32],
+        opts: &DtwOptions,
+    ) -> Result<Vec<f32>> {
+        self.check_owner(refs)?;
+        check_dtw_inputs(queries, refs)?;
+        check_pairs(pairs, queries.len(), refs.len())?;
+        check_thresholds(thresholds, queries.len())?;
+        dtw::pair_list(&self.gpu, queries, refs, pairs, Some(thresholds), opts)
+    }
+}

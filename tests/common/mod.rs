@@ -1,0 +1,100 @@
+//! Shared helpers of the integration tests: the one GPU context every GPU test uses, the
+//! skip rule, seeded inputs and tolerance checks.
+#![allow(dead_code)]
+
+use std::sync::{Arc, OnceLock};
+
+use fmgpu::engine::{synthetic, Trajectories};
+use fmgpu::gpu::{Gpu, GpuBackend, GpuOptions, LimitOverrides};
+use fmgpu::rng::Rng;
+
+/// Set to 1 to skip GPU tests on a machine without any adapter (they fail otherwise).
+pub const SKIP_VAR: &str = "FMGPU_SKIP_GPU_TESTS";
+
+fn skipping() -> bool {
+    std::env::var(SKIP_VAR).is_ok_and(|v| v.trim() == "1")
+}
+
+fn open(limits: LimitOverrides) -> Option<Arc<Gpu>> {
+    let opts = GpuOptions {
+        limits,
+        ..GpuOptions::from_env().unwrap_or_else(|e| panic!("bad GPU environment: {e}"))
+    };
+    match Gpu::new(&opts) {
+        Ok(g) => Some(Arc::new(g)),
+        Err(e) if skipping() => {
+            eprintln!("skipping GPU test ({SKIP_VAR}=1): {e}");
+            None
+        }
+        Err(e) => panic!(
+            "no GPU adapter for the GPU tests: {e}\n\
+             (install mesa-vulkan-drivers for lavapipe, or set {SKIP_VAR}=1 to skip)"
+        ),
+    }
+}
+
+/// The shared GPU context, or `None` (after printing why) when the skip variable is set
+/// and no adapter exists. Without the variable, a missing adapter fails the test.
+pub fn test_gpu() -> Option<Arc<Gpu>> {
+    static GPU: OnceLock<Option<Arc<Gpu>>> = OnceLock::new();
+    GPU.get_or_init(|| open(LimitOverrides::default())).clone()
+}
+
+/// A second context whose binding and buffer limits are lowered to `bytes`, so that
+/// modest inputs need several dispatches.
+pub fn test_gpu_limited(bytes: u64) -> Option<Arc<Gpu>> {
+    open(LimitOverrides {
+        max_storage_buffer_binding_size: Some(bytes),
+        max_buffer_size: Some(bytes),
+        max_compute_workgroups_per_dimension: Some(7),
+    })
+}
+
+pub fn test_backend() -> Option<GpuBackend> {
+    test_gpu().map(GpuBackend::with_gpu)
+}
+
+/// |a − b| ≤ rel · max(|a|, |b|) + abs_floor, both infinite, or both NaN.
+pub fn close(a: f32, b: f32, rel: f32, abs_floor: f32) -> bool {
+    if a == b {
+        return true;
+    }
+    if a.is_nan() && b.is_nan() {
+        return true;
+    }
+    (a - b).abs() <= rel * a.abs().max(b.abs()) + abs_floor
+}
+
+/// `n` wrist-orientation trajectories with lengths drawn from `lens`.
+pub fn quat_set(rng: &mut Rng, n: usize, lens: std::ops::RangeInclusive<usize>) -> Trajectories {
+    let mut t = Trajectories::new(4).unwrap_or_else(|e| panic!("{e}"));
+    for _ in 0..n {
+        let len = lens.start() + rng.below(lens.end() - lens.start() + 1);
+        t.push_quats(&synthetic::wrist_orientations(rng, len))
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+    t
+}
+
+/// `n` smooth `dim`-dimensional trajectories (random walks) with lengths from `lens`.
+pub fn walk_set(
+    rng: &mut Rng,
+    n: usize,
+    dim: usize,
+    lens: std::ops::RangeInclusive<usize>,
+) -> Trajectories {
+    let mut t = Trajectories::new(dim).unwrap_or_else(|e| panic!("{e}"));
+    for _ in 0..n {
+        let len = lens.start() + rng.below(lens.end() - lens.start() + 1);
+        let mut x: Vec<f32> = (0..dim).map(|_| rng.range_f32(-1.0, 1.0)).collect();
+        let mut v = Vec::with_capacity(len * dim);
+        for _ in 0..len {
+            for xi in x.iter_mut() {
+                *xi += 0.1 * rng.normal() as f32;
+            }
+            v.extend_from_slice(&x);
+        }
+        t.push(&v).unwrap_or_else(|e| panic!("{e}"));
+    }
+    t
+}
