@@ -1,6 +1,25 @@
 //! The compute engine seen from the host logic: the [`Backend`] trait that the GPU
 //! (`gpu::GpuBackend`) and the CPU (`cpu::CpuBackend`) both implement, and the plain data
 //! it takes and returns. Nothing here names a wgpu type.
+//!
+//! ```
+//! use fmgpu::engine::{AnyBackend, Backend, BackendChoice, DtwOptions, Pairs, Trajectories};
+//! use fmgpu::gpu::GpuOptions;
+//! # fn main() -> Result<(), fmgpu::engine::EngineError> {
+//! // `Cpu` never touches wgpu; `Auto` takes any adapter and falls back to the CPU.
+//! let (backend, _warning) = AnyBackend::open(BackendChoice::Cpu, &GpuOptions::default())?;
+//! let library = Trajectories::from_slices(1, [&[0.0f32, 2.0][..], &[0.0, 1.0, 2.0]])?;
+//! let refs = backend.upload(&library)?; // resident: reused by every later query
+//! let query = Trajectories::from_slices(1, [&[0.0f32, 1.0, 2.0][..]])?;
+//! let d = backend.dtw(&query, &refs, Pairs::Matrix, &DtwOptions::new())?;
+//! assert_eq!(d, vec![1.0, 0.0]);
+//! let nearest = backend.top_k(&query, &refs, 1, &DtwOptions::new())?;
+//! assert_eq!(nearest.neighbors[0][0].index, 1);
+//! let path = backend.warping_paths(&query, &refs, &[(0, 0)], &DtwOptions::new())?;
+//! assert_eq!(path[0].cells, vec![(0, 0), (1, 0), (2, 1)]);
+//! # Ok(())
+//! # }
+//! ```
 use std::fmt;
 use std::str::FromStr;
 
@@ -193,11 +212,14 @@ impl FeatureTable<'_> {
     }
 
     /// Row indices grouped by class (stable), with each class's `(start, count)` in that
-    /// order: what the reduction kernel walks.
+    /// order: what the reduction kernel walks. Rows with an out-of-range class (which
+    /// [`FeatureTable::validate`] rejects) are left out.
     pub fn class_order(&self) -> (Vec<u32>, Vec<(u32, u32)>) {
         let mut counts = vec![0u32; self.n_classes];
         for &c in self.classes {
-            counts[c as usize] += 1;
+            if let Some(n) = counts.get_mut(c as usize) {
+                *n += 1;
+            }
         }
         let mut ranges = Vec::with_capacity(self.n_classes);
         let mut start = 0u32;
@@ -206,10 +228,12 @@ impl FeatureTable<'_> {
             start += c;
         }
         let mut fill: Vec<u32> = ranges.iter().map(|r| r.0).collect();
-        let mut order = vec![0u32; self.classes.len()];
+        let mut order = vec![0u32; start as usize];
         for (row, &c) in self.classes.iter().enumerate() {
-            order[fill[c as usize] as usize] = row as u32;
-            fill[c as usize] += 1;
+            if let Some(f) = fill.get_mut(c as usize) {
+                order[*f as usize] = row as u32;
+                *f += 1;
+            }
         }
         (order, ranges)
     }

@@ -181,6 +181,20 @@ fn matches_naive_reference() {
             for ri in 0..r.len() {
                 let want = naive(q.get(qi), r.get(ri), dim, &opts);
                 let g = got[qi * r.len() + ri] as f64;
+                // The single-pair row sweep gives the tile kernel's numbers exactly.
+                let single = fmgpu::cpu::dtw::dtw_raw(
+                    q.get(qi),
+                    r.get(ri),
+                    dim,
+                    &opts,
+                    f32::INFINITY,
+                    &mut Default::default(),
+                );
+                assert_eq!(
+                    opts.finish(single, q.frames_of(qi)),
+                    got[qi * r.len() + ri],
+                    "seed {seed}"
+                );
                 assert!(
                     (g - want).abs() <= 1e-5 * want.abs() + 1e-6,
                     "seed {seed} dim {dim} {opts:?} pair ({qi},{ri}): {g} vs naive {want}"

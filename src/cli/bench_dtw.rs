@@ -59,7 +59,8 @@ pub struct DtwBenchArgs {
     #[arg(long, default_value_t = 20_150_601)]
     seed: u64,
     /// Write workload (a) (query, then the references; little-endian f32, frame-major) to
-    /// FILE and its shape to FILE.json, then exit.
+    /// FILE, its shape to FILE.json, and the raw DTW cost of the query against every
+    /// reference (with --cost, from the --backend) to FILE.dist.f32; then exit.
     #[arg(long, value_name = "FILE")]
     dump_data: Option<PathBuf>,
 }
@@ -210,13 +211,6 @@ pub fn run(globals: &Globals, args: &DtwBenchArgs) -> anyhow::Result<()> {
     let mut rng = Rng::new(args.seed);
     let query = trajectories(&mut rng, 1, args.frames)?;
     let refs_a = trajectories(&mut rng, sizes.a_refs, args.frames)?;
-    if let Some(path) = &args.dump_data {
-        return dump(path, &query, &refs_a, args.frames);
-    }
-    let queries_b = trajectories(&mut rng, sizes.b_queries, args.frames)?;
-    let topk_queries = trajectories(&mut rng, args.topk_queries, args.frames)?;
-    let refs_b = subset(&refs_a, sizes.b_refs)?;
-    let set_c = subset(&refs_a, sizes.c_set)?;
     let opts = DtwOptions {
         cost: match args.cost {
             CostArg::Quat => FrameCost::Quaternion,
@@ -225,6 +219,21 @@ pub fn run(globals: &Globals, args: &DtwBenchArgs) -> anyhow::Result<()> {
         band: args.band,
         normalize: false,
     };
+    if let Some(path) = &args.dump_data {
+        dump(path, &query, &refs_a, args.frames)?;
+        let b = open_backend(globals.backend)?;
+        let d = b.dtw(&query, &b.upload(&refs_a)?, Pairs::Matrix, &opts)?;
+        let dist_path = PathBuf::from(format!("{}.dist.f32", path.display()));
+        let bytes: Vec<u8> = d.iter().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(&dist_path, bytes)
+            .with_context(|| format!("writing {}", dist_path.display()))?;
+        eprintln!("wrote {} ({} backend)", dist_path.display(), b.name());
+        return Ok(());
+    }
+    let queries_b = trajectories(&mut rng, sizes.b_queries, args.frames)?;
+    let topk_queries = trajectories(&mut rng, args.topk_queries, args.frames)?;
+    let refs_b = subset(&refs_a, sizes.b_refs)?;
+    let set_c = subset(&refs_a, sizes.c_set)?;
 
     let mut backends: Vec<AnyBackend> = Vec::new();
     match globals.backend {

@@ -1,5 +1,5 @@
-//! The CPU backend: the mirror of every GPU kernel, run across segments and pairs with
-//! rayon. It needs no adapter, so it is both the fallback and the reference the GPU
+//! The CPU backend: the mirror of every GPU kernel, run across segments and tiles of pairs
+//! with rayon. It needs no adapter, so it is both the fallback and the reference the GPU
 //! results are checked against.
 pub mod class_stats;
 pub mod dtw;
@@ -16,7 +16,7 @@ use crate::engine::{
     check_dtw_inputs, check_pairs, Backend, ClassStats, DtwOptions, FeatureTable, FrameCost, Pairs,
     ReferenceSet, Result, SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
 };
-use dtw::{dtw_raw_padded, pad_frames, storage_width, DtwScratch};
+use dtw::{dtw_tile, pad_frames, storage_width, TileScratch, LANES};
 
 /// The CPU backend (stateless; rayon's global pool does the threading).
 #[derive(Clone, Copy, Debug, Default)]
@@ -33,6 +33,10 @@ impl CpuBackend {
 #[derive(Debug)]
 pub struct CpuRefs {
     set: Trajectories,
+    /// Original indices in increasing length (then index): the order tiles are packed in.
+    sorted: Vec<u32>,
+    /// Original index → position in `sorted`.
+    rank: Vec<u32>,
     /// Built on the first bound query, as the GPU backend does.
     envelopes: [OnceLock<Vec<Vec<f32>>>; 2],
 }
@@ -94,27 +98,84 @@ impl<'a> Widened<'a> {
     }
 }
 
-fn raw_pairs(
+/// One tile: a query against up to [`LANES`] references, like a workgroup of the shader.
+struct Tile {
+    query: u32,
+    refs: [u32; LANES],
+}
+
+const IDLE: u32 = u32::MAX;
+
+/// Packs `refs` (in length order, so a tile's lanes finish together) into tiles.
+fn pack(query: u32, refs: &[u32], out: &mut Vec<Tile>) {
+    for c in refs.chunks(LANES) {
+        let mut t = Tile {
+            query,
+            refs: [IDLE; LANES],
+        };
+        t.refs[..c.len()].copy_from_slice(c);
+        out.push(t);
+    }
+}
+
+/// Raw costs of every tile, tiles in parallel.
+fn run_tiles(
     q: &Widened<'_>,
     r: &Widened<'_>,
+    tiles: &[Tile],
+    thresholds: Option<&[f32]>,
+    opts: &DtwOptions,
+) -> Vec<[f32; LANES]> {
+    tiles
+        .par_iter()
+        .map_init(TileScratch::default, |s, t| {
+            let refs: [&[f32]; LANES] = std::array::from_fn(|l| match t.refs[l] {
+                IDLE => &[][..],
+                i => r.get(i as usize),
+            });
+            let thr = thresholds.map_or(f32::INFINITY, |th| th[t.query as usize]);
+            dtw_tile(q.get(t.query as usize), &refs, q.width, opts, thr, s)
+        })
+        .collect()
+}
+
+/// Raw costs of a pair list: each query's distinct references packed in length order.
+fn raw_pairs(
+    queries: &Trajectories,
+    refs: &CpuRefs,
     pairs: &[(u32, u32)],
     thresholds: Option<&[f32]>,
     opts: &DtwOptions,
 ) -> Vec<f32> {
-    pairs
-        .par_iter()
-        .map_init(DtwScratch::default, |s, &(qi, ri)| {
-            let thr = thresholds.map_or(f32::INFINITY, |t| t[qi as usize]);
-            dtw_raw_padded(
-                q.get(qi as usize),
-                r.get(ri as usize),
-                q.width,
-                opts,
-                thr,
-                s,
-            )
-        })
-        .collect()
+    let mut order: Vec<(u32, u32, usize)> = pairs
+        .iter()
+        .enumerate()
+        .map(|(k, &(q, r))| (q, refs.rank[r as usize], k))
+        .collect();
+    order.sort_unstable();
+    let mut tiles = Vec::new();
+    let mut slot = vec![0usize; order.len()];
+    let mut i = 0;
+    while i < order.len() {
+        let q = order[i].0;
+        let mut uniq: Vec<u32> = Vec::new();
+        while i < order.len() && order[i].0 == q {
+            let orig = refs.sorted[order[i].1 as usize];
+            if uniq.last() != Some(&orig) {
+                uniq.push(orig);
+            }
+            slot[i] = (tiles.len() + (uniq.len() - 1) / LANES) * LANES + (uniq.len() - 1) % LANES;
+            i += 1;
+        }
+        pack(q, &uniq, &mut tiles);
+    }
+    let (qw, rw) = (Widened::new(queries, opts), Widened::new(&refs.set, opts));
+    let vals = run_tiles(&qw, &rw, &tiles, thresholds, opts);
+    let mut out = vec![f32::INFINITY; pairs.len()];
+    for (it, &at) in order.iter().zip(&slot) {
+        out[it.2] = vals[at / LANES][at % LANES];
+    }
+    out
 }
 
 impl Backend for CpuBackend {
@@ -136,8 +197,17 @@ impl Backend for CpuBackend {
 
     fn upload(&self, refs: &Trajectories) -> Result<CpuRefs> {
         refs.check_nonempty("reference")?;
+        let lengths = refs.lengths();
+        let mut sorted: Vec<u32> = (0..refs.len() as u32).collect();
+        sorted.sort_by_key(|&i| (lengths[i as usize], i));
+        let mut rank = vec![0u32; sorted.len()];
+        for (s, &o) in sorted.iter().enumerate() {
+            rank[o as usize] = s as u32;
+        }
         Ok(CpuRefs {
             set: refs.clone(),
+            sorted,
+            rank,
             envelopes: Default::default(),
         })
     }
@@ -151,48 +221,58 @@ impl Backend for CpuBackend {
     ) -> Result<Vec<f32>> {
         check_dtw_inputs(queries, refs)?;
         let (nq, nr) = (queries.len(), refs.len());
-        let list: Cow<'_, [(u32, u32)]> = match pairs {
-            Pairs::Matrix => Cow::Owned(
-                (0..nq as u32)
-                    .flat_map(|q| (0..nr as u32).map(move |r| (q, r)))
-                    .collect(),
-            ),
+        let raw = match pairs {
+            Pairs::Matrix => {
+                let mut tiles = Vec::new();
+                for q in 0..nq as u32 {
+                    pack(q, &refs.sorted, &mut tiles);
+                }
+                let (qw, rw) = (Widened::new(queries, opts), Widened::new(&refs.set, opts));
+                let vals = run_tiles(&qw, &rw, &tiles, None, opts);
+                let mut out = vec![0.0f32; nq * nr];
+                for (t, v) in tiles.iter().zip(&vals) {
+                    for (l, &r) in t.refs.iter().enumerate().filter(|(_, &r)| r != IDLE) {
+                        out[t.query as usize * nr + r as usize] = v[l];
+                    }
+                }
+                out
+            }
             Pairs::List(p) => {
                 check_pairs(p, nq, nr)?;
-                Cow::Borrowed(p)
+                raw_pairs(queries, refs, p, None, opts)
             }
         };
-        let (qw, rw) = (Widened::new(queries, opts), Widened::new(&refs.set, opts));
-        let raw = raw_pairs(&qw, &rw, &list, None, opts);
-        Ok(list
-            .iter()
-            .zip(raw)
-            .map(|(&(q, _), c)| opts.finish(c, queries.frames_of(q as usize)))
+        let per_query = |k: usize| match pairs {
+            Pairs::Matrix => k / nr.max(1),
+            Pairs::List(p) => p[k].0 as usize,
+        };
+        Ok(raw
+            .into_iter()
+            .enumerate()
+            .map(|(k, c)| opts.finish(c, queries.frames_of(per_query(k))))
             .collect())
     }
 
     fn dtw_all_pairs(&self, set: &CpuRefs, opts: &DtwOptions) -> Result<Vec<f32>> {
-        let n = set.len() as u32;
+        let n = set.len();
+        let mut out = vec![0.0f32; n * n.saturating_sub(1) / 2];
+        // Query at sorted position s against the sorted positions after it: each
+        // unordered pair once (DTW is symmetric).
+        let mut tiles = Vec::new();
+        for (s, &q) in set.sorted.iter().enumerate() {
+            pack(q, &set.sorted[s + 1..], &mut tiles);
+        }
         let w = Widened::new(&set.set, opts);
-        let rows: Vec<Vec<f32>> = (0..n)
-            .into_par_iter()
-            .map_init(DtwScratch::default, |s, i| {
-                (i + 1..n)
-                    .map(|j| {
-                        let c = dtw_raw_padded(
-                            w.get(i as usize),
-                            w.get(j as usize),
-                            w.width,
-                            opts,
-                            f32::INFINITY,
-                            s,
-                        );
-                        opts.finish(c, set.frames_of(i as usize))
-                    })
-                    .collect()
-            })
-            .collect();
-        Ok(rows.concat())
+        let vals = run_tiles(&w, &w, &tiles, None, opts);
+        let condensed = |i: usize, j: usize| i * (2 * n - i - 1) / 2 + (j - i - 1);
+        for (t, v) in tiles.iter().zip(&vals) {
+            for (l, &b) in t.refs.iter().enumerate().filter(|(_, &r)| r != IDLE) {
+                let (a, b) = (t.query as usize, b as usize);
+                let (i, j) = if a < b { (a, b) } else { (b, a) };
+                out[condensed(i, j)] = opts.finish(v[l], set.frames_of(i));
+            }
+        }
+        Ok(out)
     }
 
     fn warping_paths(
@@ -249,8 +329,7 @@ impl Backend for CpuBackend {
         check_dtw_inputs(queries, refs)?;
         check_pairs(pairs, queries.len(), refs.len())?;
         check_thresholds(thresholds, queries.len())?;
-        let (qw, rw) = (Widened::new(queries, opts), Widened::new(&refs.set, opts));
-        Ok(raw_pairs(&qw, &rw, pairs, Some(thresholds), opts))
+        Ok(raw_pairs(queries, refs, pairs, Some(thresholds), opts))
     }
 }
 

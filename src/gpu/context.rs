@@ -471,7 +471,10 @@ impl Gpu {
             entry,
             constants: constants.iter().map(|&(k, v)| (k, v.to_bits())).collect(),
         };
-        if let Some(p) = lock(&self.pipelines).get(&key) {
+        // Held while compiling: two threads asking for the same pipeline compile it once
+        // (compiling is slow on lavapipe).
+        let mut cache = lock(&self.pipelines);
+        if let Some(p) = cache.get(&key) {
             return Ok(Arc::clone(p));
         }
         let context = format!("building pipeline {}::{entry}", shader.name);
@@ -491,7 +494,7 @@ impl Gpu {
                 })
         })?;
         let pipeline = Arc::new(pipeline);
-        lock(&self.pipelines).insert(key, Arc::clone(&pipeline));
+        cache.insert(key, Arc::clone(&pipeline));
         Ok(pipeline)
     }
 
