@@ -1,6 +1,7 @@
 // Batched dynamic time warping. One invocation warps one (query, reference) pair; one
-// workgroup takes a tile: one query against one block of WG length-sorted references,
-// stored dimension-major so neighbouring invocations read neighbouring addresses.
+// workgroup takes a tile: one query against WG references — a block of the resident set
+// (length-sorted, stored dimension-major so neighbouring invocations read neighbouring
+// addresses) in grid mode, or any WG references listed in `tiles` in packed mode.
 // DTW is symmetric, so the DP runs with the reference's frames as rows: S of them per
 // stripe are loaded once into registers, and the query's frames, the same for every lane,
 // are swept as columns. The query frames live in a uniform buffer, because a load at a
@@ -17,7 +18,7 @@ override BANDED: bool = false;       // Sakoe–Chiba band on
 override ROW_IN_SCRATCH: bool = false;
 override QUERY_IN_STORAGE: bool = false; // queries too long for `qdata` are read from `query_data`
 
-const S: u32 = 16u;                  // query rows per stripe
+const S: u32 = 16u;                  // reference rows per stripe
 const MAXD: u32 = 16u;
 const MAXM: u32 = 256u;              // longest query the private row buffer holds
 const QCAP: u32 = 4096u;             // vec4s in `qdata` (64 KiB, the WebGPU minimum)

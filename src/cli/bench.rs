@@ -5,7 +5,10 @@ use clap::{Args, Subcommand};
 use super::Globals;
 
 #[derive(Args)]
-#[command(about = "Measure throughput of the engine's kernels")]
+#[command(
+    about = "Measure throughput of the engine's kernels",
+    after_help = "Examples:\n  fmgpu bench dtw\n  fmgpu bench dtw --quick --json\n  fmgpu --backend cpu bench dtw --workload a"
+)]
 pub struct BenchArgs {
     #[command(subcommand)]
     command: BenchCommand,

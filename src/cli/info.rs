@@ -36,6 +36,9 @@ struct Info {
 pub fn run(globals: &Globals, args: &InfoArgs) -> anyhow::Result<()> {
     let opts = GpuOptions::from_env()?;
     let (backend, fallback_reason) = AnyBackend::open(globals.backend, &opts)?;
+    if let Some(w) = &fallback_reason {
+        eprintln!("warning: {w}");
+    }
     let gpu = backend.as_gpu().map(|g| g.gpu());
     let adapters_found = if globals.backend == fmgpu::engine::BackendChoice::Cpu {
         Vec::new()
