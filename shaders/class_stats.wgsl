@@ -10,8 +10,8 @@ override STATS_WG: u32 = 64u;        // a power of two
 struct StatsParams {
     n_classes: u32,
     n_features: u32,
-    _pad0: u32,
-    _pad1: u32,
+    cell_offset: u32,    // first (class, feature) cell of this dispatch
+    n_cells: u32,        // cells in this dispatch
 }
 
 // twin: gpu::class_stats::StatsOut
@@ -49,11 +49,12 @@ fn class_stats(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lane: u32,
 ) {
-    let cell = wid.y * nwg.x + wid.x;
+    let local = wid.y * nwg.x + wid.x;
     // Uniform per workgroup, so every lane reaches the same barriers.
-    if cell >= params.n_classes * params.n_features {
+    if local >= params.n_cells {
         return;
     }
+    let cell = params.cell_offset + local;
     let cls = cell / params.n_features;
     let feature = cell % params.n_features;
     let range = ranges[cls];
@@ -84,6 +85,6 @@ fn class_stats(
         if count > 0u {
             sd = sqrt(total2 / f32(count));
         }
-        out[cell] = StatsOut(count, mean, sd, 0u);
+        out[local] = StatsOut(count, mean, sd, 0u);
     }
 }

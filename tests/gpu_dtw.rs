@@ -213,6 +213,34 @@ fn query_blocks_are_chunked_too() {
 }
 
 #[test]
+fn small_dispatch_grids_fall_back_to_packed_tiles() {
+    // 3 × 3 workgroups per dispatch: a query's row of 40 blocks does not fit one grid, so
+    // the grid tiles are repacked and dispatched in pieces.
+    let Some(small) = test_gpu_small_grid(3).map(GpuBackend::with_gpu) else {
+        return;
+    };
+    let mut rng = Rng::new(31);
+    let q = quat_set(&mut rng, 3, 5..=40);
+    let r = quat_set(&mut rng, 317, 5..=40);
+    check_all_modes(
+        &small,
+        31,
+        &q,
+        &r,
+        &DtwOptions::new().cost(FrameCost::Quaternion),
+    );
+    let cpu = CpuBackend::new();
+    let opts = DtwOptions::new().cost(FrameCost::Quaternion).band(3);
+    let g = small
+        .lower_bounds(&q, &small.upload(&r).unwrap(), &opts)
+        .unwrap();
+    let c = cpu
+        .lower_bounds(&q, &cpu.upload(&r).unwrap(), &opts)
+        .unwrap();
+    assert_all_close(31, "bounds", &g, &c);
+}
+
+#[test]
 fn bounded_dtw_matches_cpu_where_it_must() {
     let Some(gpu) = test_backend() else { return };
     let cpu = CpuBackend::new();

@@ -137,12 +137,29 @@ fn chunked_features_match_cpu() {
 #[test]
 fn class_stats_match_cpu() {
     let Some(gpu) = test_backend() else { return };
+    class_stats_case(&gpu, 0..6);
+}
+
+#[test]
+fn chunked_class_stats_match_cpu() {
+    // 7 × 7 workgroups per dispatch: tables with more than 49 (class, feature) cells need
+    // several dispatches.
+    let Some(small) = test_gpu_limited(64 * 1024).map(GpuBackend::with_gpu) else {
+        return;
+    };
+    class_stats_case(&small, 6..12);
+}
+
+fn class_stats_case(gpu: &GpuBackend, seeds: std::ops::Range<u64>) {
     let cpu = CpuBackend::new();
-    for seed in 0..6u64 {
+    for seed in seeds {
         let mut rng = Rng::new(seed);
-        let rows = [0usize, 1, 63, 64, 65, 1000][seed as usize];
-        let nf = 1 + rng.below(9);
-        let nc = 1 + rng.below(7);
+        let rows = [0usize, 1, 63, 64, 65, 1000][seed as usize % 6];
+        let (nf, nc) = if seed >= 6 {
+            (9, 8)
+        } else {
+            (1 + rng.below(9), 1 + rng.below(7))
+        };
         let values: Vec<f32> = (0..rows * nf)
             .map(|_| 50.0 + 3.0 * rng.normal() as f32)
             .collect();

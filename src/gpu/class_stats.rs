@@ -17,10 +17,12 @@ pub(crate) const STATS_SHADER: ShaderSource = ShaderSource {
 struct StatsParams {
     n_classes: u32,
     n_features: u32,
-    _pad: [u32; 2],
+    cell_offset: u32,
+    n_cells: u32,
 }
 
-/// twin: `StatsOut` in shaders/class_stats.wgsl
+/// twin: `StatsOut` in shaders/class_stats.wgsl (whose `std` field is `stdev`: `std` is
+/// reserved in WGSL)
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 struct StatsOut {
@@ -62,54 +64,71 @@ pub(crate) fn class_stats(gpu: &Gpu, table: &FeatureTable<'_>) -> Result<ClassSt
     }
     let wg = reduction_width(gpu);
     let pipeline = gpu.pipeline(STATS_SHADER, "class_stats", &[("STATS_WG", wg as f64)])?;
-    let groups = gpu.grid(cells as u32).ok_or_else(|| GpuError::TooLarge {
-        what: format!("{cells} (class, feature) cells"),
-        needed: cells as u64,
-        limit_name: "max_compute_workgroups_per_dimension²",
-        limit: gpu.max_groups_per_dispatch(),
-    })?;
-    let params = StatsParams {
-        n_classes: nc as u32,
-        n_features: nf as u32,
-        _pad: [0; 2],
-    };
     let range_words: Vec<[u32; 2]> = ranges.iter().map(|&(s, c)| [s, c]).collect();
-    let out_bytes = (cells * std::mem::size_of::<StatsOut>()) as u64;
     let context = "computing class statistics";
-    let (encoder, out_buf) = gpu.scoped(context, || -> Result<_, GpuError> {
-        let uniform = gpu.uniform_buffer("stats params", &params)?;
-        let v = gpu.storage_buffer(
-            "feature values",
-            bytemuck::cast_slice(table.values),
-            wgpu::BufferUsages::empty(),
-        )?;
-        let o = gpu.storage_buffer(
-            "class order",
-            bytemuck::cast_slice(&order),
-            wgpu::BufferUsages::empty(),
-        )?;
-        let r = gpu.storage_buffer(
-            "class ranges",
-            bytemuck::cast_slice(&range_words),
-            wgpu::BufferUsages::empty(),
-        )?;
-        let out_buf = gpu.output_buffer("class stats", out_bytes)?;
-        let mut encoder = gpu.encoder(context);
-        gpu.record(
-            &mut encoder,
-            &Dispatch {
-                pipeline: &pipeline,
-                buffers: &[&uniform, &v, &o, &r, &out_buf],
-                groups,
-            },
-        );
-        Ok((encoder, out_buf))
+    let (v, o, r) = gpu.scoped(context, || -> Result<_, GpuError> {
+        Ok((
+            gpu.storage_buffer(
+                "feature values",
+                bytemuck::cast_slice(table.values),
+                wgpu::BufferUsages::empty(),
+            )?,
+            gpu.storage_buffer(
+                "class order",
+                bytemuck::cast_slice(&order),
+                wgpu::BufferUsages::empty(),
+            )?,
+            gpu.storage_buffer(
+                "class ranges",
+                bytemuck::cast_slice(&range_words),
+                wgpu::BufferUsages::empty(),
+            )?,
+        ))
     })??;
-    let bytes = gpu.submit_and_read(context, encoder, &[(&out_buf, out_bytes)])?;
-    let raw: &[StatsOut] = bytemuck::cast_slice(bytes.first().map_or(&[][..], |b| b.as_slice()));
-    for (k, o) in raw.iter().enumerate().take(cells) {
-        stats.mean[k] = o.mean;
-        stats.std[k] = o.std;
+    // One workgroup per cell, as many cells per dispatch as the grid and the output
+    // binding allow.
+    let per = gpu
+        .max_groups_per_dispatch()
+        .min(gpu.limits().max_binding() / std::mem::size_of::<StatsOut>() as u64)
+        .max(1) as usize;
+    let mut done = 0;
+    while done < cells {
+        let count = per.min(cells - done);
+        let groups = gpu.grid(count as u32).ok_or_else(|| GpuError::TooLarge {
+            what: format!("{count} (class, feature) cells"),
+            needed: count as u64,
+            limit_name: "max_compute_workgroups_per_dimension²",
+            limit: gpu.max_groups_per_dispatch(),
+        })?;
+        let params = StatsParams {
+            n_classes: nc as u32,
+            n_features: nf as u32,
+            cell_offset: done as u32,
+            n_cells: count as u32,
+        };
+        let out_bytes = (count * std::mem::size_of::<StatsOut>()) as u64;
+        let (encoder, out_buf) = gpu.scoped(context, || -> Result<_, GpuError> {
+            let uniform = gpu.uniform_buffer("stats params", &params)?;
+            let out_buf = gpu.output_buffer("class stats", out_bytes)?;
+            let mut encoder = gpu.encoder(context);
+            gpu.record(
+                &mut encoder,
+                &Dispatch {
+                    pipeline: &pipeline,
+                    buffers: &[&uniform, &v, &o, &r, &out_buf],
+                    groups,
+                },
+            );
+            Ok((encoder, out_buf))
+        })??;
+        let bytes = gpu.submit_and_read(context, encoder, &[(&out_buf, out_bytes)])?;
+        let raw: &[StatsOut] =
+            bytemuck::cast_slice(bytes.first().map_or(&[][..], |b| b.as_slice()));
+        for (k, o) in raw.iter().enumerate().take(count) {
+            stats.mean[done + k] = o.mean;
+            stats.std[done + k] = o.std;
+        }
+        done += count;
     }
     Ok(stats)
 }

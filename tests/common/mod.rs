@@ -40,13 +40,21 @@ pub fn test_gpu() -> Option<Arc<Gpu>> {
     GPU.get_or_init(|| open(LimitOverrides::default())).clone()
 }
 
-/// A second context whose binding and buffer limits are lowered to `bytes`, so that
-/// modest inputs need several dispatches.
+/// A second context whose binding and buffer limits are lowered to `bytes` (and the
+/// dispatch grid to 7 × 7 workgroups), so that modest inputs need several dispatches.
 pub fn test_gpu_limited(bytes: u64) -> Option<Arc<Gpu>> {
     open(LimitOverrides {
         max_storage_buffer_binding_size: Some(bytes),
         max_buffer_size: Some(bytes),
         max_compute_workgroups_per_dimension: Some(7),
+    })
+}
+
+/// A context with the adapter's buffer limits but only `n` × `n` workgroups per dispatch.
+pub fn test_gpu_small_grid(n: u32) -> Option<Arc<Gpu>> {
+    open(LimitOverrides {
+        max_compute_workgroups_per_dimension: Some(n),
+        ..LimitOverrides::default()
     })
 }
 
