@@ -711,16 +711,6 @@ impl Gpu {
         Ok(out)
     }
 
-    /// Submits without reading anything back and waits (bounded) for completion.
-    pub fn submit_and_wait(
-        &self,
-        context: &str,
-        encoder: wgpu::CommandEncoder,
-    ) -> Result<(), GpuError> {
-        let index = self.scoped(context, || self.queue.submit([encoder.finish()]))?;
-        self.wait(context, Some(index))
-    }
-
     fn wait(&self, context: &str, index: Option<wgpu::SubmissionIndex>) -> Result<(), GpuError> {
         let r = self.device.poll(wgpu::PollType::Wait {
             submission_index: index,
