@@ -74,10 +74,7 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
     for p in entries {
         if p.is_dir() {
             walk(&p, out)?;
-        } else if p
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("bvh"))
-        {
+        } else if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh")) {
             out.push(p);
         }
     }

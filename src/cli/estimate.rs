@@ -8,8 +8,8 @@ use fmgpu::engine::Backend;
 use fmgpu::estimate::model::ScorerChoice;
 use fmgpu::estimate::phase::PhaseRule;
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
-use fmgpu::mocap::find_hands;
 use fmgpu::library::Library;
+use fmgpu::mocap::find_hands;
 use fmgpu::mocap::read_bvh;
 use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions};
 use serde::Serialize;
@@ -170,7 +170,9 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
             "\n{} hand, method {}{}",
             h.hand,
             h.method,
-            h.scorer.map(|s| format!(", scorer {s}")).unwrap_or_default()
+            h.scorer
+                .map(|s| format!(", scorer {s}"))
+                .unwrap_or_default()
         );
         println!(
             "  {:>11}  {:<8} {:>7}  {:<18} {:>7}  {:<40} {:>8}",

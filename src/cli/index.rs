@@ -53,7 +53,10 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
         eprintln!("skipped {}: {why}", path.display());
     }
     if args.strict && !report.failed.is_empty() {
-        bail!("{} input(s) could not be indexed (--strict); nothing written", report.failed.len());
+        bail!(
+            "{} input(s) could not be indexed (--strict); nothing written",
+            report.failed.len()
+        );
     }
     if library.is_empty() {
         bail!("no segments with finger motion in the inputs; nothing written");
@@ -61,7 +64,11 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
     library
         .save(&args.output)
         .with_context(|| format!("writing {}", args.output.display()))?;
-    let active = library.segments.iter().filter(|s| s.phase == Phase::Active).count();
+    let active = library
+        .segments
+        .iter()
+        .filter(|s| s.phase == Phase::Active)
+        .count();
     println!(
         "wrote {}: {} segments ({} active, {} passive) from {} of {} files, {} labels",
         args.output.display(),

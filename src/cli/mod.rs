@@ -1,39 +1,79 @@
 //! Command-line shell: argument parsing and one module per subcommand.
-pub mod bench_bvh;
+mod bench;
+mod bench_bvh;
+mod bench_dtw;
+mod common;
+mod estimate;
+mod eval;
+mod index;
+mod info;
 mod inspect;
 
 use clap::{Parser, Subcommand};
+use fmgpu::engine::{AnyBackend, BackendChoice};
+use fmgpu::gpu::GpuOptions;
 use std::process::ExitCode;
 
 #[derive(Parser)]
 #[command(
     name = "fmgpu",
     version,
-    about = "Finger motion estimation and synthesis from wrist motion"
+    about = "Finger motion estimation and synthesis from wrist motion",
+    after_help = "Examples:\n  fmgpu inspect take.bvh\n  fmgpu index datasets_mini/gestures --labels datasets_mini/labels.csv -o gestures.fmlib\n  fmgpu estimate take.bvh --library gestures.fmlib\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu info --json"
 )]
 struct Cli {
+    /// Compute backend: `auto` takes any GPU adapter (lavapipe included) and falls back to
+    /// the CPU with a warning; `gpu` fails without an adapter; `cpu` never touches wgpu.
+    /// WGPU_BACKEND and WGPU_ADAPTER_NAME narrow the adapter search.
+    #[arg(
+        long,
+        global = true,
+        default_value = "auto",
+        value_name = "auto|gpu|cpu"
+    )]
+    backend: BackendChoice,
     #[command(subcommand)]
     command: Command,
 }
 
+/// Options every subcommand can read.
+pub struct Globals {
+    pub backend: BackendChoice,
+}
+
 #[derive(Subcommand)]
 enum Command {
-    /// Print the version.
-    Version,
     Inspect(inspect::InspectArgs),
-    // TEMPORARY until the `fmgpu bench` dispatcher lands: moves to `fmgpu bench bvh`.
-    BenchBvh(bench_bvh::BenchBvhArgs),
+    Index(index::IndexArgs),
+    Estimate(estimate::EstimateArgs),
+    Eval(eval::EvalArgs),
+    Info(info::InfoArgs),
+    Bench(bench::BenchArgs),
+}
+
+/// Opens the backend `--backend` chose, printing the one-line warning when `auto` falls
+/// back to the CPU.
+pub fn open_backend(choice: BackendChoice) -> anyhow::Result<AnyBackend> {
+    let opts = GpuOptions::from_env()?;
+    let (backend, warning) = AnyBackend::open(choice, &opts)?;
+    if let Some(w) = warning {
+        eprintln!("warning: {w}");
+    }
+    Ok(backend)
 }
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    let globals = Globals {
+        backend: cli.backend,
+    };
     let result: anyhow::Result<()> = match cli.command {
-        Command::Version => {
-            println!("fmgpu {}", env!("CARGO_PKG_VERSION"));
-            Ok(())
-        }
-        Command::BenchBvh(args) => bench_bvh::run(&args),
         Command::Inspect(args) => inspect::run(&args),
+        Command::Index(args) => index::run(&globals, &args),
+        Command::Estimate(args) => estimate::run(&globals, &args),
+        Command::Eval(args) => eval::run(&globals, &args),
+        Command::Info(args) => info::run(&globals, &args),
+        Command::Bench(args) => bench::run(&globals, args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -121,15 +121,16 @@ pub struct TypeModel {
 impl TypeModel {
     /// Fits on `(row, type)` pairs of active segments; types are `0..n_types`.
     pub fn fit(rows: &[FeatureRow], labels: &[u32], n_types: usize, k: usize) -> TypeModel {
-        let centroids: Vec<Option<Centroid>> = (0..n_types as u32)
-            .map(|t| {
-                Centroid::fit(
-                    rows.iter()
-                        .zip(labels)
-                        .filter(move |(_, &l)| l == t)
-                        .map(|(r, _)| r),
-                )
-            })
+        // Group once, so each type's statistics touch only its own rows.
+        let mut members: Vec<Vec<&FeatureRow>> = vec![Vec::new(); n_types];
+        for (r, &l) in rows.iter().zip(labels) {
+            if let Some(m) = members.get_mut(l as usize) {
+                m.push(r);
+            }
+        }
+        let centroids: Vec<Option<Centroid>> = members
+            .iter()
+            .map(|m| Centroid::fit(m.iter().copied()))
             .collect();
         // Pooled within-type variance: Σ_T Σ_{i∈T} (f_i − μ_T)² / N.
         let mut sq = [0.0f64; 6];

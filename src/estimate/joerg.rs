@@ -95,7 +95,9 @@ pub struct JoergWeights {
 impl JoergWeights {
     /// The combined data cost from the four kinds' distances.
     pub fn cost(&self, d: [f32; 4]) -> f32 {
-        (0..4).map(|k| self.weights[k] * d[k] / self.scales[k]).sum()
+        (0..4)
+            .map(|k| self.weights[k] * d[k] / self.scales[k])
+            .sum()
     }
 }
 
@@ -150,14 +152,20 @@ pub fn fit_weights(matrices: &[Vec<f32>; 4], class: &[u32], transition_scale: f3
             .filter(|&q| {
                 let nearest = (0..n).filter(|&r| r != q).min_by(|&a, &b| {
                     let c = |r: usize| -> f32 {
-                        (0..4).map(|k| w[k] * matrices[k][q * n + r] / scales[k]).sum()
+                        (0..4)
+                            .map(|k| w[k] * matrices[k][q * n + r] / scales[k])
+                            .sum()
                     };
                     c(a).total_cmp(&c(b)).then(a.cmp(&b))
                 });
                 nearest.is_some_and(|r| class[r] == class[q])
             })
             .count();
-        let acc = if n > 0 { correct as f32 / n as f32 } else { 0.0 };
+        let acc = if n > 0 {
+            correct as f32 / n as f32
+        } else {
+            0.0
+        };
         if acc > best.1 {
             best = (w, acc);
         }
@@ -260,7 +268,11 @@ mod tests {
 
     #[test]
     fn velocities_by_hand() {
-        let p = [Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::new(3.0, 0.0, 0.0)];
+        let p = [
+            Vec3::ZERO,
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(3.0, 0.0, 0.0),
+        ];
         let q = [
             Quat::IDENTITY,
             Quat::from_rotation_z(0.1),
@@ -269,7 +281,10 @@ mod tests {
         let [_, _, v, w] = kind_frames(&p, &q, 10.0);
         assert_eq!(&v[..3], &[10.0, 0.0, 0.0]);
         assert_eq!(&v[6..], &[20.0, 0.0, 0.0]);
-        assert!((w[2] - 1.0).abs() < 1e-4 && (w[8] - 2.0).abs() < 1e-4, "{w:?}");
+        assert!(
+            (w[2] - 1.0).abs() < 1e-4 && (w[8] - 2.0).abs() < 1e-4,
+            "{w:?}"
+        );
     }
 
     #[test]

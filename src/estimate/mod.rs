@@ -1,7 +1,11 @@
 //! Estimation (paper §4): the phase of each segment, the gesture type of the active ones,
 //! and the library segment whose finger motion fits it best.
 pub mod gesture_type;
+pub mod joerg;
+pub mod model;
 pub mod phase;
+pub mod pipeline;
+pub mod retrieve;
 pub mod stats;
 
 pub use gesture_type::{Scorer, TypeDecision, TypeModel};

@@ -64,7 +64,10 @@ pub enum ModelError {
     #[error("the library has no {side}-hand segments")]
     NoSegments { side: HandSide },
     #[error("the library's {side}-hand segments are all {present}: phase estimation needs both active and passive examples")]
-    OnePhaseOnly { side: HandSide, present: &'static str },
+    OnePhaseOnly {
+        side: HandSide,
+        present: &'static str,
+    },
     #[error("the library's {side}-hand active segments carry no gesture labels (give --labels or --label-regex to `fmgpu index`)")]
     NoLabels { side: HandSide },
 }
@@ -143,10 +146,14 @@ impl Model {
                 (FeatureRow::from(&s.features), s.phase)
             })
             .collect();
-        let phase = PhaseModel::fit(rows.iter().map(|(r, p)| (r, *p))).ok_or_else(|| {
+        let phase = PhaseModel::fit(rows.iter().map(|(r, p)| (r, *p))).ok_or({
             ModelError::OnePhaseOnly {
                 side,
-                present: if passive.is_empty() { "active" } else { "passive" },
+                present: if passive.is_empty() {
+                    "active"
+                } else {
+                    "passive"
+                },
             }
         })?;
         let mut type_rows = Vec::new();
@@ -164,7 +171,13 @@ impl Model {
             ScorerChoice::Fixed(s) => (s, Vec::new()),
             ScorerChoice::Auto => {
                 let held = spread_sample(type_rows.len(), options.auto_max_held_out);
-                choose_scorer(&type_rows, &type_labels, n_types, options.knn_k, Some(&held))
+                choose_scorer(
+                    &type_rows,
+                    &type_labels,
+                    n_types,
+                    options.knn_k,
+                    Some(&held),
+                )
             }
         };
         Ok(Model {

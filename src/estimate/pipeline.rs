@@ -3,7 +3,7 @@
 //! input-aligned finger motion of every segment.
 use super::joerg::{self, JoergWeights};
 use super::model::{Decision, Model, ModelOptions};
-use super::retrieve::{align, blended_fingers, AlignedRetrieval, ResidentSet};
+use super::retrieve::{align, blended_fingers, pairwise_matrix, AlignedRetrieval, ResidentSet};
 use crate::engine::{Backend, EngineError, Neighbor, SegmentFeatures, Trajectories};
 use crate::library::{Library, LibraryError};
 use crate::mocap::hand::HandSide;
@@ -89,6 +89,9 @@ pub struct SegmentEstimate {
     #[serde(skip)]
     pub retrieved: Vec<AlignedRetrieval>,
 }
+
+/// Per input segment: the decision (the paper's method only) and the retrieved segments.
+type Retrieved = (Vec<Option<Decision>>, Vec<Vec<Neighbor>>);
 
 /// One hand of a library, ready to estimate inputs.
 pub struct Estimator<'a, B: Backend> {
@@ -186,18 +189,17 @@ impl<'a, B: Backend> Estimator<'a, B> {
             queries.push_quats(take.orientations(s))?;
         }
         let k = self.options.blend.max(1);
-        let (decisions, retrieved): (Vec<Option<Decision>>, Vec<Vec<Neighbor>>) =
-            match self.options.method {
-                Method::Mousas => self.retrieve_mousas(&queries, features, k)?,
-                Method::Flat => (
-                    vec![None; take.segments.len()],
-                    self.all.nearest(self.backend, &queries, k)?,
-                ),
-                Method::Joerg2012 => (
-                    vec![None; take.segments.len()],
-                    self.retrieve_joerg(take, k)?,
-                ),
-            };
+        let (decisions, retrieved): Retrieved = match self.options.method {
+            Method::Mousas => self.retrieve_mousas(&queries, features, k)?,
+            Method::Flat => (
+                vec![None; take.segments.len()],
+                self.all.nearest(self.backend, &queries, k)?,
+            ),
+            Method::Joerg2012 => (
+                vec![None; take.segments.len()],
+                self.retrieve_joerg(take, k)?,
+            ),
+        };
         let aligned = align(self.backend, &self.all, &queries, &retrieved)?;
         Ok(take
             .segments
@@ -218,8 +220,11 @@ impl<'a, B: Backend> Estimator<'a, B> {
         queries: &Trajectories,
         features: &[SegmentFeatures],
         k: usize,
-    ) -> Result<(Vec<Option<Decision>>, Vec<Vec<Neighbor>>), EstimateError> {
-        let model = self.model.as_ref().ok_or(EstimateError::NoInput(self.side))?;
+    ) -> Result<Retrieved, EstimateError> {
+        let model = self
+            .model
+            .as_ref()
+            .ok_or(EstimateError::NoInput(self.side))?;
         let decisions: Vec<Decision> = features.iter().map(|f| model.decide(f)).collect();
         let mut retrieved = vec![Vec::new(); decisions.len()];
         // One batched search per candidate set.
@@ -242,7 +247,10 @@ impl<'a, B: Backend> Estimator<'a, B> {
             .collect();
         if !fallback.is_empty() {
             let sub = subset(queries, &fallback)?;
-            for (q, row) in fallback.iter().zip(self.all.nearest(self.backend, &sub, k)?) {
+            for (q, row) in fallback
+                .iter()
+                .zip(self.all.nearest(self.backend, &sub, k)?)
+            {
                 retrieved[*q] = row;
             }
         }
@@ -263,13 +271,22 @@ impl<'a, B: Backend> Estimator<'a, B> {
         (size > 0).then_some(id)
     }
 
-    fn retrieve_joerg(&self, take: &HandTake, k: usize) -> Result<Vec<Vec<Neighbor>>, EstimateError> {
+    fn retrieve_joerg(
+        &self,
+        take: &HandTake,
+        k: usize,
+    ) -> Result<Vec<Vec<Neighbor>>, EstimateError> {
         let (Some(weights), Some(refs)) = (&self.joerg, &self.joerg_sets) else {
             return Err(EstimateError::NoInput(self.side));
         };
         let mut sets = joerg::empty_sets()?;
         for s in &take.segments {
-            joerg::push_segment(&mut sets, take.positions(s), take.orientations(s), take.wrist.fps)?;
+            joerg::push_segment(
+                &mut sets,
+                take.positions(s),
+                take.orientations(s),
+                take.wrist.fps,
+            )?;
         }
         let nr = self.all.members.len();
         let mut per_kind = Vec::with_capacity(4);
@@ -367,16 +384,24 @@ pub fn fit_joerg<B: Backend>(
 ) -> Result<JoergWeights, EstimateError> {
     let sample = super::model::spread_sample(members.len(), options.joerg_fit_sample);
     let mut matrices: [Vec<f32>; 4] = Default::default();
-    for kind in 0..4 {
-        let sub = subset(&sets[kind], &sample)?;
-        let refs = backend.upload(&sub)?;
-        matrices[kind] = backend.dtw(
-            &sub,
-            &refs,
-            crate::engine::Pairs::Matrix,
+    for (kind, m) in matrices.iter_mut().enumerate() {
+        *m = pairwise_matrix(
+            backend,
+            &subset(&sets[kind], &sample)?,
             &joerg::kind_dtw(kind),
         )?;
     }
+    fit_joerg_on(library, members, &sample, &matrices)
+}
+
+/// Fits the Jörg weights from the four distance matrices among `sample` (positions in
+/// `members`).
+pub fn fit_joerg_on(
+    library: &Library,
+    members: &[u32],
+    sample: &[usize],
+    matrices: &[Vec<f32>; 4],
+) -> Result<JoergWeights, EstimateError> {
     let class: Vec<u32> = sample
         .iter()
         .map(|&i| {
@@ -392,5 +417,9 @@ pub fn fit_joerg<B: Backend>(
             jumps.push(finger_jump(library, members[i], members[j])?);
         }
     }
-    Ok(joerg::fit_weights(&matrices, &class, joerg::typical_jump(jumps)))
+    Ok(joerg::fit_weights(
+        matrices,
+        &class,
+        joerg::typical_jump(jumps),
+    ))
 }

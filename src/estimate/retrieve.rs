@@ -25,6 +25,29 @@ pub fn orientation_set(library: &Library, segments: &[u32]) -> EngineResult<Traj
     Ok(t)
 }
 
+/// The full `n × n` matrix of DTW distances among one set (row = query), from the
+/// n(n − 1)/2 warps of `dtw_all_pairs`: the raw DTW cost is symmetric, only the
+/// normalisation by the query's length differs between (i, j) and (j, i).
+pub fn pairwise_matrix<B: Backend>(
+    backend: &B,
+    set: &Trajectories,
+    opts: &DtwOptions,
+) -> EngineResult<Vec<f32>> {
+    let n = set.len();
+    let refs = backend.upload(set)?;
+    let raw = backend.dtw_all_pairs(&refs, &opts.normalize(false))?;
+    let mut m = vec![0.0f32; n * n];
+    let mut k = 0;
+    for i in 0..n {
+        for j in i + 1..n {
+            m[i * n + j] = opts.finish(raw[k], set.frames_of(i));
+            m[j * n + i] = opts.finish(raw[k], set.frames_of(j));
+            k += 1;
+        }
+    }
+    Ok(m)
+}
+
 /// A candidate set resident on the backend: the library indices and their uploaded
 /// orientation trajectories (uploaded once, searched by many queries).
 pub struct ResidentSet<B: Backend> {

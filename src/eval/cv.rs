@@ -2,13 +2,14 @@
 //! file's segments) is held out, the method is fitted on the rest exactly as `estimate`
 //! fits it on a whole library, and the held-out segment's phase, gesture type and
 //! retrieved, time-aligned finger motion are compared with the truth.
-use crate::engine::{select_top_k, Backend, EngineError, Neighbor, Pairs, Trajectories};
+use crate::engine::{select_top_k, Backend, EngineError, Neighbor, Trajectories};
 use crate::estimate::gesture_type::Scorer;
 use crate::estimate::joerg::{self, JoergWeights};
+use crate::estimate::model::spread_sample;
 use crate::estimate::model::{Model, ModelOptions, ScorerChoice};
 use crate::estimate::phase::PhaseRule;
-use crate::estimate::pipeline::{finger_jump, fit_joerg, EstimateError, EstimateOptions};
-use crate::estimate::retrieve::{align, blended_fingers, retrieval_dtw, ResidentSet};
+use crate::estimate::pipeline::{finger_jump, fit_joerg_on, EstimateError, EstimateOptions};
+use crate::estimate::retrieve::{align, blended_fingers, pairwise_matrix, ResidentSet};
 use crate::estimate::stats::{angle_between, FeatureRow};
 use crate::library::{Library, LibraryError};
 use crate::mocap::hand::HandSide;
@@ -41,8 +42,10 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        let mut scorers: Vec<ScorerChoice> =
-            Scorer::ALL.iter().map(|&s| ScorerChoice::Fixed(s)).collect();
+        let mut scorers: Vec<ScorerChoice> = Scorer::ALL
+            .iter()
+            .map(|&s| ScorerChoice::Fixed(s))
+            .collect();
         scorers.push(ScorerChoice::Auto);
         EvalOptions {
             cv: CvMode::Segment,
@@ -115,7 +118,8 @@ impl Tally {
             method,
             phase_accuracy: if has_phase { frac(self.phase) } else { None },
             type_accuracy: frac(self.gesture),
-            finger_error_deg: (self.finger.1 > 0).then(|| (self.finger.0 / self.finger.1 as f64) as f32),
+            finger_error_deg: (self.finger.1 > 0)
+                .then(|| (self.finger.0 / self.finger.1 as f64) as f32),
             segments: self.phase.1,
             active_labelled: self.gesture.1,
         }
@@ -217,7 +221,6 @@ impl<'a, B: Backend> SideEval<'a, B> {
     ) -> Result<Self, EvalError> {
         let all = ResidentSet::upload(backend, library, &members)?;
         let queries = crate::estimate::retrieve::orientation_set(library, &members)?;
-        let orientation = backend.dtw(&queries, &all.refs, Pairs::Matrix, &retrieval_dtw())?;
         let mut sets = joerg::empty_sets()?;
         for &i in &members {
             let s = &library.segments[i as usize];
@@ -228,14 +231,23 @@ impl<'a, B: Backend> SideEval<'a, B> {
                 s.fps,
             )?;
         }
-        // Weights are fitted once per library (METHOD.md), on a sample of it.
-        let weights = fit_joerg(backend, library, &members, &sets, &options.estimate)?;
+        // The Jörg orientation kind uses the retrieval DTW, so one matrix serves both.
         let mut matrices: [Vec<f32>; 4] = Default::default();
-        for kind in [0, 2, 3] {
-            let refs = backend.upload(&sets[kind])?;
-            matrices[kind] = backend.dtw(&sets[kind], &refs, Pairs::Matrix, &joerg::kind_dtw(kind))?;
+        for (kind, m) in matrices.iter_mut().enumerate() {
+            *m = pairwise_matrix(backend, &sets[kind], &joerg::kind_dtw(kind))?;
         }
-        matrices[1] = orientation.clone();
+        let orientation = matrices[1].clone();
+        // Weights are fitted once per library (METHOD.md), on a sample of it.
+        let n = members.len();
+        let sample = spread_sample(n, options.estimate.joerg_fit_sample);
+        let sub: [Vec<f32>; 4] = std::array::from_fn(|k| {
+            let mut m = Vec::with_capacity(sample.len() * sample.len());
+            for &a in &sample {
+                m.extend(sample.iter().map(|&b| matrices[k][a * n + b]));
+            }
+            m
+        });
+        let weights = fit_joerg_on(library, &members, &sample, &sub)?;
         Ok(SideEval {
             backend,
             library,
@@ -312,14 +324,15 @@ impl<'a, B: Backend> SideEval<'a, B> {
                     scorer,
                     ..self.options.estimate.model
                 };
-                let model = match Model::fit(self.library, self.side, allowed_global, &model_options) {
-                    Ok(m) => m,
-                    // A fold that leaves no example of a phase cannot be decided.
-                    Err(_) => {
-                        tallies[si].phase.1 += 1;
-                        continue;
-                    }
-                };
+                let model =
+                    match Model::fit(self.library, self.side, allowed_global, &model_options) {
+                        Ok(m) => m,
+                        // A fold that leaves no example of a phase cannot be decided.
+                        Err(_) => {
+                            tallies[si].phase.1 += 1;
+                            continue;
+                        }
+                    };
                 if si == 0 {
                     let row = FeatureRow::from(features);
                     for (ri, &rule) in PhaseRule::ALL.iter().enumerate() {
@@ -351,7 +364,8 @@ impl<'a, B: Backend> SideEval<'a, B> {
                     }
                 }
                 let candidates = model.candidates(&decision);
-                t.retrieved.push((self.members[q], self.nearest(q, candidates, k)));
+                t.retrieved
+                    .push((self.members[q], self.nearest(q, candidates, k)));
             }
 
             // Flat: the nearest of every allowed segment decides phase and type too.
@@ -381,7 +395,9 @@ impl<'a, B: Backend> SideEval<'a, B> {
         t.phase.0 += usize::from(got.is_some_and(|s| s.phase == truth_phase));
         t.phase.1 += 1;
         if let (Phase::Active, Some(label)) = (truth_phase, truth_label) {
-            t.gesture.0 += usize::from(got.is_some_and(|s| s.phase == Phase::Active && s.label == Some(label)));
+            t.gesture.0 += usize::from(
+                got.is_some_and(|s| s.phase == Phase::Active && s.label == Some(label)),
+            );
             t.gesture.1 += 1;
         }
     }
@@ -421,7 +437,10 @@ impl<'a, B: Backend> SideEval<'a, B> {
                 let mut row: Vec<Neighbor> = Vec::new();
                 if let Some(c) = c {
                     let d = cands.iter().find(|x| x.0 == c).map_or(0.0, |x| x.1);
-                    row.push(Neighbor { index: c, distance: d });
+                    row.push(Neighbor {
+                        index: c,
+                        distance: d,
+                    });
                 }
                 row.extend(
                     cands
@@ -452,7 +471,9 @@ impl<'a, B: Backend> SideEval<'a, B> {
                 let v = Vec4::from(*q);
                 sum[x % j] += if v.w < 0.0 { -v } else { v };
             }
-            let total = totals.entry(s.layout).or_insert_with(|| vec![Vec4::ZERO; j]);
+            let total = totals
+                .entry(s.layout)
+                .or_insert_with(|| vec![Vec4::ZERO; j]);
             for (t, v) in total.iter_mut().zip(&sum) {
                 *t += *v;
             }

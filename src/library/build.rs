@@ -19,7 +19,10 @@ pub enum LabelSource {
     None,
     /// `file,label` rows; `file` is matched against an input's path as given, its path
     /// relative to the CSV's folder, or its file name.
-    Csv { path: PathBuf, rows: HashMap<String, String> },
+    Csv {
+        path: PathBuf,
+        rows: HashMap<String, String>,
+    },
     /// The first capture group of a regular expression on the file name.
     Regex(Regex),
 }
@@ -28,7 +31,10 @@ pub enum LabelSource {
 #[derive(Debug, thiserror::Error)]
 pub enum LabelError {
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{}, line {line}: {detail}", path.display())]
     Csv {
         path: PathBuf,
@@ -62,8 +68,7 @@ impl LabelSource {
             let (Some(file), Some(label)) = (cols.next(), cols.next()) else {
                 return Err(err(format!("expected `file,label`, found {line:?}")));
             };
-            if i == 0 && file.eq_ignore_ascii_case("file") && label.eq_ignore_ascii_case("label")
-            {
+            if i == 0 && file.eq_ignore_ascii_case("file") && label.eq_ignore_ascii_case("label") {
                 continue;
             }
             if file.is_empty() || label.is_empty() {
@@ -71,7 +76,9 @@ impl LabelSource {
             }
             if let Some(old) = rows.insert(file.to_string(), label.to_string()) {
                 if old != label {
-                    return Err(err(format!("{file} is labelled both {old:?} and {label:?}")));
+                    return Err(err(format!(
+                        "{file} is labelled both {old:?} and {label:?}"
+                    )));
                 }
             }
         }

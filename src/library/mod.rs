@@ -5,6 +5,8 @@
 //! Loading reads everything the estimation needs up front (segment table, wrist
 //! trajectories) and leaves the finger motion on disk until a segment is retrieved, so a
 //! library of a hundred thousand segments opens in a fraction of a second.
+pub mod build;
+
 use crate::engine::SegmentFeatures;
 use crate::fsutil::{atomic_write, WriteError};
 use crate::mocap::hand::HandSide;
@@ -237,13 +239,19 @@ impl Library {
         fingers: &[Quat],
     ) -> Result<(), String> {
         let (start, end) = frames;
-        let n = (end.checked_sub(start).ok_or("segment ends before it starts")? + 1) as usize;
+        let n = (end
+            .checked_sub(start)
+            .ok_or("segment ends before it starts")?
+            + 1) as usize;
         let layout_ref = self
             .layouts
             .get(layout as usize)
             .ok_or("unknown hand layout")?;
         if orientations.len() != n || positions.len() != n {
-            return Err(format!("{n} frames but {} orientations", orientations.len()));
+            return Err(format!(
+                "{n} frames but {} orientations",
+                orientations.len()
+            ));
         }
         if fingers.len() != n * layout_ref.joints.len() {
             return Err(format!(
@@ -372,7 +380,10 @@ impl Library {
         let sections: [(u32, &[u8]); 5] = [
             (SECTION_META, &meta),
             (SECTION_SEGMENTS, bytemuck::cast_slice(&records)),
-            (SECTION_ORIENTATIONS, bytemuck::cast_slice(&self.orientations)),
+            (
+                SECTION_ORIENTATIONS,
+                bytemuck::cast_slice(&self.orientations),
+            ),
             (SECTION_POSITIONS, bytemuck::cast_slice(&self.positions)),
             (SECTION_FINGERS, bytemuck::cast_slice(fingers)),
         ];
@@ -441,8 +452,7 @@ impl Library {
         for (k, &(kind, name)) in SECTION_NAMES.iter().enumerate() {
             let e = &table[k * ENTRY_LEN..(k + 1) * ENTRY_LEN];
             let (offset, length, hash) = (u64_at(e, 8), u64_at(e, 16), u64_at(e, 24));
-            if u32_at(e, 0) != kind || offset.checked_add(length).is_none_or(|end| end > total)
-            {
+            if u32_at(e, 0) != kind || offset.checked_add(length).is_none_or(|end| end > total) {
                 return Err(LibraryError::Invalid {
                     path: p(),
                     detail: format!("bad section table entry for the {name}"),
@@ -469,11 +479,13 @@ impl Library {
                 detail: format!("metadata: {e}"),
             }
         })?;
-        let records: Vec<SegmentRecord> = pod_vec(&read_section(&mut file, 1)?, path, "segment table")?;
-        let orientations: Vec<Quat> = pod_vec(&read_section(&mut file, 2)?, path, "wrist orientations")?;
+        let records: Vec<SegmentRecord> =
+            pod_vec(&read_section(&mut file, 1)?, path, "segment table")?;
+        let orientations: Vec<Quat> =
+            pod_vec(&read_section(&mut file, 2)?, path, "wrist orientations")?;
         let positions: Vec<Vec3> = pod_vec(&read_section(&mut file, 3)?, path, "wrist positions")?;
         let (f_offset, f_length, _, _) = entries[4];
-        if f_length % 16 != 0 {
+        if !f_length.is_multiple_of(16) {
             return Err(LibraryError::Invalid {
                 path: p(),
                 detail: "finger motion is not a whole number of quaternions".into(),
@@ -481,11 +493,11 @@ impl Library {
         }
         let mut segments = Vec::with_capacity(records.len());
         for (i, r) in records.iter().enumerate() {
-            let s = from_record(r, &meta, i).map_err(|detail| LibraryError::Invalid {
-                path: p(),
-                detail,
-            })?;
-            if s.trajectory_start + s.frames() as u64 > orientations.len().min(positions.len()) as u64 {
+            let s = from_record(r, &meta, i)
+                .map_err(|detail| LibraryError::Invalid { path: p(), detail })?;
+            if s.trajectory_start + s.frames() as u64
+                > orientations.len().min(positions.len()) as u64
+            {
                 return Err(LibraryError::Invalid {
                     path: p(),
                     detail: format!("segment {i} points past the wrist trajectories"),
@@ -573,7 +585,10 @@ fn from_record(r: &SegmentRecord, meta: &Meta, i: usize) -> Result<LibrarySegmen
         .get(r.layout as usize)
         .ok_or_else(|| format!("segment {i} names hand layout {}", r.layout))?;
     if layout.side != side {
-        return Err(format!("segment {i} is a {side} hand with a {} layout", layout.side));
+        return Err(format!(
+            "segment {i} is a {side} hand with a {} layout",
+            layout.side
+        ));
     }
     if r.source as usize >= meta.sources.len() {
         return Err(format!("segment {i} names source {}", r.source));
@@ -584,7 +599,10 @@ fn from_record(r: &SegmentRecord, meta: &Meta, i: usize) -> Result<LibrarySegmen
         l => return Err(format!("segment {i} names label {l}")),
     };
     if r.end < r.start || !(r.fps.is_finite() && r.fps > 0.0) {
-        return Err(format!("segment {i} has frames {}..={} at {} fps", r.start, r.end, r.fps));
+        return Err(format!(
+            "segment {i} has frames {}..={} at {} fps",
+            r.start, r.end, r.fps
+        ));
     }
     let f = r.features;
     if f.iter().any(|v| !v.is_finite()) {
@@ -673,9 +691,13 @@ fn read_fully(
 }
 
 /// Copies bytes into a vector of `T` (the buffer may not be aligned for `T`).
-fn pod_vec<T: bytemuck::Pod>(bytes: &[u8], path: &Path, what: &str) -> Result<Vec<T>, LibraryError> {
+fn pod_vec<T: bytemuck::Pod>(
+    bytes: &[u8],
+    path: &Path,
+    what: &str,
+) -> Result<Vec<T>, LibraryError> {
     let size = std::mem::size_of::<T>();
-    if bytes.len() % size != 0 {
+    if !bytes.len().is_multiple_of(size) {
         return Err(LibraryError::Invalid {
             path: path.to_path_buf(),
             detail: format!("the {what} is not a whole number of records"),

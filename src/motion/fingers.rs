@@ -84,11 +84,11 @@ pub fn finger_rotations(skeleton: &Skeleton, motion: &Motion, map: &HandMap) -> 
     let mut out = Vec::with_capacity(motion.num_frames * joints.len());
     for f in 0..motion.num_frames {
         let values = motion.frame(f);
-        out.extend(
-            joints
-                .iter()
-                .map(|&j| local_transform(&skeleton.joints[j], values).rotation.normalize()),
-        );
+        out.extend(joints.iter().map(|&j| {
+            local_transform(&skeleton.joints[j], values)
+                .rotation
+                .normalize()
+        }));
     }
     out
 }

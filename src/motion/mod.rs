@@ -1,5 +1,7 @@
 //! Wrist motion, pure host logic: the wrist trajectory of a hand, its segmentation at speed
 //! maxima, and the per-segment features (computed by an engine backend).
+pub mod analysis;
+pub mod fingers;
 pub mod segment;
 pub mod wrist;
 

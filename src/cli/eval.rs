@@ -1,0 +1,161 @@
+//! `fmgpu eval`: leave-one-out cross-validation of the method and its baselines over a
+//! labelled set of captures.
+use super::common::{collect_inputs, progress_bar, HandArg, LabelArgs};
+use super::Globals;
+use anyhow::{bail, Context};
+use clap::{Args, ValueEnum};
+use fmgpu::engine::Backend;
+use fmgpu::eval::{cross_validate, CvMode, EvalOptions, EvalReport};
+use fmgpu::library::build::{build_library, BuildOptions};
+use std::path::PathBuf;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum CvArg {
+    /// Hold out one segment at a time (the paper's protocol).
+    Segment,
+    /// Hold out every segment of one file at a time.
+    File,
+}
+
+#[derive(Args)]
+#[command(
+    about = "Cross-validate phase, gesture type and finger-pose error on labelled captures",
+    after_help = "Examples:\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv --cv file --json\n  fmgpu eval takes/ --label-regex '^([a-z]+)_' --hand right --blend 3"
+)]
+pub struct EvalArgs {
+    /// BVH files or folders (searched recursively for *.bvh), with finger motion.
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    #[command(flatten)]
+    labels: LabelArgs,
+    /// What is held out at a time.
+    #[arg(long, value_enum, default_value = "segment")]
+    cv: CvArg,
+    #[arg(long, value_enum, default_value = "both")]
+    hand: HandArg,
+    /// Blend the k best retrievals (1 = the single best).
+    #[arg(long, default_value_t = 1)]
+    blend: usize,
+    /// Skip the finger-pose oracle (it warps every pair of segments).
+    #[arg(long)]
+    no_oracle: bool,
+    /// Joint mapping (JSON or TOML) instead of detection by joint names.
+    #[arg(long, value_name = "FILE")]
+    hand_map: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
+    let inputs = collect_inputs(&args.inputs)?;
+    let labels = args.labels.source()?;
+    let backend = super::open_backend(globals.backend)?;
+    let build = BuildOptions {
+        hand_map: args.hand_map.clone(),
+        sides: args.hand.sides(),
+        ..Default::default()
+    };
+    let bar = progress_bar(inputs.len(), "reading");
+    let (library, report) = build_library(&backend, &inputs, &labels, &build, &|_, _| bar.inc(1))
+        .context("computing segment features")?;
+    bar.finish_and_clear();
+    for (path, why) in &report.failed {
+        eprintln!("skipped {}: {why}", path.display());
+    }
+    if library.labels.is_empty() {
+        bail!("no input has a label: give --labels FILE or --label-regex RE");
+    }
+    let mut options = EvalOptions {
+        cv: match args.cv {
+            CvArg::Segment => CvMode::Segment,
+            CvArg::File => CvMode::File,
+        },
+        sides: args.hand.sides(),
+        oracle: !args.no_oracle,
+        ..Default::default()
+    };
+    options.estimate.blend = args.blend.max(1);
+    let t0 = std::time::Instant::now();
+    let result = cross_validate(&backend, &library, &options)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&result)?);
+        return Ok(());
+    }
+    print_report(
+        &result,
+        &options,
+        backend.name(),
+        t0.elapsed().as_secs_f64(),
+    );
+    Ok(())
+}
+
+fn pct(x: Option<f32>) -> String {
+    x.map_or("-".into(), |v| format!("{:.1} %", 100.0 * v))
+}
+
+fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f64) {
+    println!(
+        "leave-one-{} cross-validation: {} segments from {} files, {} gesture types ({backend} backend, {seconds:.1} s)",
+        match options.cv {
+            CvMode::Segment => "segment-out",
+            CvMode::File => "file-out",
+        },
+        r.segments,
+        r.files,
+        r.labels.len()
+    );
+    println!(
+        "\n  {:<18} {:>9} {:>9} {:>14}",
+        "method", "phase", "type", "finger error"
+    );
+    for m in &r.methods {
+        println!(
+            "  {:<18} {:>9} {:>9} {:>14}",
+            m.method,
+            pct(m.phase_accuracy),
+            pct(m.type_accuracy),
+            m.finger_error_deg
+                .map_or("-".into(), |e| format!("{e:.2}°")),
+        );
+    }
+    println!("\n  phase rule (Eq. 1):");
+    for (rule, acc) in &r.phase_rules {
+        println!("    {:<5} {:>7}", rule.name(), pct(Some(*acc)));
+    }
+    if !r.auto_choices.is_empty() {
+        let choices: Vec<String> = r
+            .auto_choices
+            .iter()
+            .map(|(s, n)| format!("{s} ×{n}"))
+            .collect();
+        println!("\n  auto chose: {}", choices.join(", "));
+    }
+    for (side, w) in &r.joerg_weights {
+        println!(
+            "  joerg2012 weights ({side}): position {:.2}, orientation {:.2}, velocity {:.2}, angular velocity {:.2}",
+            w.weights[0], w.weights[1], w.weights[2], w.weights[3]
+        );
+    }
+    let default = options.estimate.model.scorer;
+    if !r.labels.is_empty() {
+        println!(
+            "\n  gesture-type confusion (mousas/{}; rows: truth, columns: estimate):",
+            default.name()
+        );
+        let w = r.labels.iter().map(|l| l.len()).max().unwrap_or(4).max(4);
+        print!("  {:>w$}", "");
+        for l in &r.labels {
+            print!(" {:>w$}", l);
+        }
+        println!();
+        for (l, row) in r.labels.iter().zip(&r.confusion) {
+            print!("  {:>w$}", l);
+            for c in row {
+                print!(" {:>w$}", c);
+            }
+            println!();
+        }
+    }
+}
