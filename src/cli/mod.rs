@@ -1,4 +1,6 @@
 //! Command-line shell: argument parsing and one module per subcommand.
+mod gen_dataset;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -17,6 +19,8 @@ struct Cli {
 enum Command {
     /// Print the version.
     Version,
+    /// Generate a labelled gesture dataset (BVH + labels), deterministic for a seed.
+    GenDataset(gen_dataset::GenDatasetArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -26,6 +30,7 @@ pub fn main() -> ExitCode {
             println!("fmgpu {}", env!("CARGO_PKG_VERSION"));
             Ok(())
         }
+        Command::GenDataset(args) => gen_dataset::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

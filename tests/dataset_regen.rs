@@ -1,0 +1,73 @@
+//! The committed `datasets_mini/` is exactly what the generator writes for its recorded
+//! configuration: regenerated into a temporary folder and compared byte for byte, so the
+//! generator and the data cannot drift apart.
+mod dataset_support;
+
+use dataset_support::{committed_config, committed_dir};
+use fmgpu::dataset::{write_dataset, DatasetConfig};
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fmgpu-dataset-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn committed_dataset_regenerates_byte_for_byte() {
+    let config = committed_config();
+    // The committed data is the documented default (`fmgpu gen-dataset --out datasets_mini`).
+    assert_eq!(config, DatasetConfig::default());
+    let out = temp_dir("regen");
+    let manifest = write_dataset(&out, &config, &|_| {}).expect("generate");
+    let committed = committed_dir();
+
+    let mut generated: BTreeSet<String> = manifest.files.iter().map(|f| f.file.clone()).collect();
+    generated.insert("labels.json".into());
+    generated.insert("labels.csv".into());
+    for name in &generated {
+        let a = std::fs::read(out.join(name)).expect("generated file");
+        let b =
+            std::fs::read(committed.join(name)).unwrap_or_else(|e| panic!("committed {name}: {e}"));
+        if a != b {
+            let at = a
+                .iter()
+                .zip(&b)
+                .position(|(x, y)| x != y)
+                .unwrap_or(a.len().min(b.len()));
+            panic!(
+                "{name} differs from its regeneration at byte {at} (regenerate with \
+                 `fmgpu gen-dataset --out datasets_mini`)"
+            );
+        }
+    }
+    // Nothing stale: every committed BVH is one the generator writes.
+    for entry in std::fs::read_dir(&committed).expect("datasets_mini") {
+        let name = entry
+            .expect("entry")
+            .file_name()
+            .to_string_lossy()
+            .into_owned();
+        if name.ends_with(".bvh") {
+            assert!(generated.contains(&name), "stale {name} in datasets_mini");
+        }
+    }
+    std::fs::remove_dir_all(&out).expect("clean up");
+}
+
+#[test]
+fn committed_dataset_fits_the_size_budget() {
+    let mut total = 0u64;
+    let mut bvh = 0usize;
+    for entry in std::fs::read_dir(committed_dir()).expect("datasets_mini") {
+        let entry = entry.expect("entry");
+        total += entry.metadata().expect("metadata").len();
+        bvh += entry.file_name().to_string_lossy().ends_with(".bvh") as usize;
+    }
+    assert_eq!(bvh, 64 + 3, "64 gesture clips and 3 free-form takes");
+    assert!(
+        total <= 10 * 1000 * 1000,
+        "datasets_mini holds {total} bytes"
+    );
+}
