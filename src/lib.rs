@@ -1,6 +1,7 @@
 //! fmgpu: finger motion for gesturing characters, estimated from wrist motion.
 pub mod bench_data;
 pub mod cpu;
+pub mod dataset;
 pub mod engine;
 pub mod estimate;
 pub mod eval;

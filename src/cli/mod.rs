@@ -5,6 +5,7 @@ mod bench_dtw;
 mod common;
 mod estimate;
 mod eval;
+mod gen_dataset;
 mod index;
 mod info;
 mod inspect;
@@ -47,6 +48,8 @@ enum Command {
     Index(index::IndexArgs),
     Estimate(estimate::EstimateArgs),
     Eval(eval::EvalArgs),
+    /// Generate a labelled gesture dataset (BVH + labels), deterministic for a seed.
+    GenDataset(gen_dataset::GenDatasetArgs),
     Info(info::InfoArgs),
     Bench(bench::BenchArgs),
 }
@@ -72,6 +75,7 @@ pub fn main() -> ExitCode {
         Command::Index(args) => index::run(&globals, &args),
         Command::Estimate(args) => estimate::run(&globals, &args),
         Command::Eval(args) => eval::run(&globals, &args),
+        Command::GenDataset(args) => gen_dataset::run(args),
         Command::Info(args) => info::run(&globals, &args),
         Command::Bench(args) => bench::run(&globals, args),
     };
