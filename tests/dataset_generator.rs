@@ -25,7 +25,7 @@ fn texts(config: &DatasetConfig) -> Vec<String> {
     let (takes, m) = generate(config).expect("generate");
     let mut out: Vec<String> = takes
         .iter()
-        .map(|t| bvh_to_string(&t.bvh, &WRITE_OPTIONS))
+        .map(|t| bvh_to_string(&t.bvh, &WRITE_OPTIONS).unwrap())
         .collect();
     out.push(m.to_json());
     out
@@ -196,10 +196,10 @@ fn take_list_names_and_extra_strokes() {
     };
     let list = take_list(&big);
     assert_eq!(list.len(), 1630);
-    assert_eq!(list[0].0, "attention_001.bvh");
-    assert_eq!(list[1599].0, "ok_200.bvh");
-    assert_eq!(list[1600].0, "freeform_conversation_01.bvh");
-    assert_eq!(list[1629].0, "freeform_directions_10.bvh");
+    assert_eq!(list[0].0, "gestures/attention_001.bvh");
+    assert_eq!(list[1599].0, "gestures/ok_200.bvh");
+    assert_eq!(list[1600].0, "freeform/conversation_01.bvh");
+    assert_eq!(list[1629].0, "freeform/directions_10.bvh");
     let extra = list
         .iter()
         .filter(|(_, s)| {
@@ -277,7 +277,12 @@ fn gen_dataset_command_writes_the_library_output() {
     assert_eq!(takes.len(), 8);
     for t in &takes {
         let written = std::fs::read_to_string(out.join(&t.file)).expect("written file");
-        assert_eq!(written, bvh_to_string(&t.bvh, &WRITE_OPTIONS), "{}", t.file);
+        assert_eq!(
+            written,
+            bvh_to_string(&t.bvh, &WRITE_OPTIONS).unwrap(),
+            "{}",
+            t.file
+        );
     }
     assert_eq!(
         std::fs::read_to_string(out.join("labels.json")).expect("labels"),

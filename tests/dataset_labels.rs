@@ -30,7 +30,7 @@ fn committed_manifest_is_complete() {
     for f in &m.files {
         assert_eq!(f.fps, 60.0);
         assert!(!f.check.is_empty(), "{} has no check points", f.file);
-        let expected_kind = if f.file.starts_with("freeform_") {
+        let expected_kind = if f.file.starts_with("freeform/") {
             TakeKind::Freeform
         } else {
             TakeKind::Gesture
@@ -75,7 +75,10 @@ fn csv_lists_every_file_with_its_label() {
     }
     assert_eq!(
         rows[0],
-        ("attention_01.bvh".to_string(), "attention".to_string())
+        (
+            "gestures/attention_01.bvh".to_string(),
+            "attention".to_string()
+        )
     );
     assert_eq!(rows[66].1, "directions");
 }
@@ -116,7 +119,7 @@ fn broken_manifests_are_rejected() {
     m.files[0].hands[1].phases[2].start += 1;
     let e = invalid(&m);
     assert!(
-        e.contains("attention_01.bvh") && e.contains("does not continue"),
+        e.contains("gestures/attention_01.bvh") && e.contains("does not continue"),
         "{e}"
     );
 

@@ -6,12 +6,32 @@ mod dataset_support;
 use dataset_support::{committed_config, committed_dir};
 use fmgpu::dataset::{write_dataset, DatasetConfig};
 use std::collections::BTreeSet;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 fn temp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("fmgpu-dataset-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d
+}
+
+/// Every file below `dir` (recursively): its path relative to `dir` with `/` separators,
+/// and its size.
+fn files_below(dir: &Path) -> Vec<(String, u64)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).expect("read folder") {
+            let path = entry.expect("entry").path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                let rel = path.strip_prefix(dir).expect("below dir");
+                let name = rel.to_string_lossy().replace('\\', "/");
+                out.push((name, std::fs::metadata(&path).expect("metadata").len()));
+            }
+        }
+    }
+    out
 }
 
 #[test]
@@ -43,12 +63,7 @@ fn committed_dataset_regenerates_byte_for_byte() {
         }
     }
     // Nothing stale: every committed BVH is one the generator writes.
-    for entry in std::fs::read_dir(&committed).expect("datasets_mini") {
-        let name = entry
-            .expect("entry")
-            .file_name()
-            .to_string_lossy()
-            .into_owned();
+    for (name, _) in files_below(&committed) {
         if name.ends_with(".bvh") {
             assert!(generated.contains(&name), "stale {name} in datasets_mini");
         }
@@ -58,13 +73,9 @@ fn committed_dataset_regenerates_byte_for_byte() {
 
 #[test]
 fn committed_dataset_fits_the_size_budget() {
-    let mut total = 0u64;
-    let mut bvh = 0usize;
-    for entry in std::fs::read_dir(committed_dir()).expect("datasets_mini") {
-        let entry = entry.expect("entry");
-        total += entry.metadata().expect("metadata").len();
-        bvh += entry.file_name().to_string_lossy().ends_with(".bvh") as usize;
-    }
+    let files = files_below(&committed_dir());
+    let total: u64 = files.iter().map(|f| f.1).sum();
+    let bvh = files.iter().filter(|f| f.0.ends_with(".bvh")).count();
     assert_eq!(bvh, 64 + 3, "64 gesture clips and 3 free-form takes");
     assert!(
         total <= 10 * 1000 * 1000,

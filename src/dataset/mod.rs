@@ -178,7 +178,7 @@ pub fn take_list(config: &DatasetConfig) -> Vec<(String, TakeSpec)> {
             perm.swap(i, vr.below(i + 1));
         }
         for rep in 0..config.reps {
-            let file = format!("{}_{:0width$}.bvh", g.name(), rep + 1);
+            let file = format!("gestures/{}_{:0width$}.bvh", g.name(), rep + 1);
             out.push((
                 file,
                 TakeSpec::Gesture {
@@ -194,7 +194,7 @@ pub fn take_list(config: &DatasetConfig) -> Vec<(String, TakeSpec)> {
         let style = FreeformStyle::ALL[k % 3];
         let index = k / 3;
         out.push((
-            format!("freeform_{}_{:02}.bvh", style.name(), index + 1),
+            format!("freeform/{}_{:02}.bvh", style.name(), index + 1),
             TakeSpec::Freeform { style, index },
         ));
     }
@@ -325,7 +325,14 @@ pub fn write_dataset(
         .par_iter()
         .map(|(file, spec)| {
             let take = generate_take(config, file, spec)?;
-            write_bvh(&dir.join(file), &take.bvh, &WRITE_OPTIONS)?;
+            let path = dir.join(file);
+            if let Some(parent) = path.parent() {
+                std::fs::create_dir_all(parent).map_err(|source| DatasetError::CreateDir {
+                    path: parent.to_path_buf(),
+                    source,
+                })?;
+            }
+            write_bvh(&path, &take.bvh, &WRITE_OPTIONS)?;
             progress(file);
             Ok(take.labels)
         })
