@@ -2,6 +2,7 @@
 //! label sources, and the progress bar.
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
+use fmgpu::estimate::model::{ModelOptions, PassiveContext, PhaseChoice, ScorerChoice};
 use fmgpu::library::build::LabelSource;
 use fmgpu::mocap::hand::HandSide;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -91,4 +92,60 @@ pub fn progress_bar(total: usize, what: &str) -> ProgressBar {
     );
     bar.set_message(what.to_string());
     bar
+}
+
+/// The paper's method's settings, shared by `estimate` and `eval`.
+#[derive(Args, Debug, Clone)]
+pub struct MethodArgs {
+    /// Phase decision: auto (best leave-one-out on the library), sum, or, and (Eq. 1 over
+    /// distance and orientation), or printed, gaussian, pooled, knn (all six features).
+    #[arg(long, default_value = "auto", value_parser = parse_phase)]
+    pub phase: PhaseChoice,
+    /// Gesture-type scorer: auto (best leave-one-out on the library), printed (Eq. 9),
+    /// gaussian, pooled or knn.
+    #[arg(long, default_value = "auto", value_parser = parse_scorer)]
+    pub scorer: ScorerChoice,
+    /// Retrieval searches the active segments of this many best-scoring types; the
+    /// retrieved segment's type is the answer (1 = the estimated type only, as the paper).
+    #[arg(long, default_value_t = ModelOptions::default().type_shortlist)]
+    pub type_shortlist: usize,
+    /// How a preparation or retraction is retrieved: take (the one that belongs to the
+    /// stroke retrieved next to it), type (any of the stroke's type), off (any, as the paper).
+    #[arg(long, default_value = "take", value_parser = parse_passive_context)]
+    pub passive_context: PassiveContext,
+    /// Blend the k best retrievals (1 = the single best).
+    #[arg(long, default_value_t = 1)]
+    pub blend: usize,
+    /// Weight of the wrist position next to the orientation in the retrieval DTW (0 =
+    /// orientation only, as Eq. 10).
+    #[arg(long, default_value_t = 0.0)]
+    pub position_weight: f32,
+}
+
+impl MethodArgs {
+    pub fn model_options(&self) -> ModelOptions {
+        ModelOptions {
+            phase: self.phase,
+            scorer: self.scorer,
+            type_shortlist: self.type_shortlist.max(1),
+            passive_context: self.passive_context,
+            ..ModelOptions::default()
+        }
+    }
+}
+
+fn parse_phase(s: &str) -> Result<PhaseChoice, String> {
+    PhaseChoice::parse(s).ok_or_else(|| {
+        format!("unknown phase choice {s:?}: auto, sum, or, and, printed, gaussian, pooled or knn")
+    })
+}
+
+fn parse_passive_context(s: &str) -> Result<PassiveContext, String> {
+    PassiveContext::parse(s)
+        .ok_or_else(|| format!("unknown passive context {s:?}: take, type or off"))
+}
+
+fn parse_scorer(s: &str) -> Result<ScorerChoice, String> {
+    ScorerChoice::parse(s)
+        .ok_or_else(|| format!("unknown scorer {s:?}: auto, printed, gaussian, pooled or knn"))
 }

@@ -1,17 +1,16 @@
 //! `fmgpu estimate`: phase, gesture type and the retrieved library segment for every
 //! segment of an input's hands.
-use super::common::HandArg;
+use super::common::{HandArg, MethodArgs};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
 use fmgpu::engine::Backend;
-use fmgpu::estimate::model::ScorerChoice;
-use fmgpu::estimate::phase::PhaseRule;
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
 use fmgpu::library::Library;
 use fmgpu::mocap::find_hands;
 use fmgpu::mocap::read_bvh;
 use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions};
+use fmgpu::motion::Phase;
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -31,16 +30,8 @@ pub struct EstimateArgs {
     /// mousas (the paper), flat (retrieval over the whole library), joerg2012 (baseline).
     #[arg(long, default_value = "mousas", value_parser = parse_method)]
     method: Method,
-    /// Gesture-type scorer: auto (best leave-one-out on the library), printed, gaussian,
-    /// pooled or knn.
-    #[arg(long, default_value = "auto", value_parser = parse_scorer)]
-    scorer: ScorerChoice,
-    /// How Eq. 1 combines the distance and orientation tests: sum, or, and.
-    #[arg(long, default_value = "sum", value_parser = parse_rule)]
-    phase_rule: PhaseRule,
-    /// Blend the k best retrievals (1 = the single best).
-    #[arg(long, default_value_t = 1)]
-    blend: usize,
+    #[command(flatten)]
+    method_args: MethodArgs,
     /// Joint mapping (JSON or TOML) instead of detection by joint names.
     #[arg(long, value_name = "FILE")]
     hand_map: Option<PathBuf>,
@@ -52,14 +43,6 @@ pub struct EstimateArgs {
 fn parse_method(s: &str) -> Result<Method, String> {
     Method::parse(s).ok_or_else(|| format!("unknown method {s:?}: mousas, flat or joerg2012"))
 }
-fn parse_scorer(s: &str) -> Result<ScorerChoice, String> {
-    ScorerChoice::parse(s)
-        .ok_or_else(|| format!("unknown scorer {s:?}: auto, printed, gaussian, pooled or knn"))
-}
-fn parse_rule(s: &str) -> Result<PhaseRule, String> {
-    PhaseRule::parse(s).ok_or_else(|| format!("unknown phase rule {s:?}: sum, or or and"))
-}
-
 #[derive(Serialize)]
 struct SegmentOut {
     start: usize,
@@ -92,13 +75,13 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
     let hands = find_hands(&bvh.skeleton, args.hand_map.as_deref())
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.input.display()))?;
     let backend = super::open_backend(globals.backend)?;
-    let mut options = EstimateOptions {
+    let options = EstimateOptions {
         method: args.method,
-        blend: args.blend.max(1),
+        blend: args.method_args.blend.max(1),
+        position_weight: args.method_args.position_weight,
+        model: args.method_args.model_options(),
         ..Default::default()
     };
-    options.model.scorer = args.scorer;
-    options.model.phase_rule = args.phase_rule;
     let mut out = Vec::new();
     for side in args.hand.sides() {
         let Some(map) = hands.get(side) else {
@@ -118,21 +101,22 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
             .map(|e| {
                 let best = e.retrieved.first();
                 let seg = best.map(|b| &library.segments[b.segment as usize]);
+                let d = e.decision.as_ref();
+                let g = d.and_then(|d| d.gesture);
+                let name = |l: u32| library.labels.get(l as usize).cloned();
+                // The retrieved segment's type is the answer (it lies in the shortlist).
+                let gesture = match d.map(|d| d.phase.phase) {
+                    Some(Phase::Active) => seg.and_then(|s| s.label).or(g.map(|g| g.label)),
+                    _ => None,
+                };
                 SegmentOut {
                     start: e.start,
                     end: e.end,
-                    phase: e.decision.map(|d| d.phase.phase.name()),
-                    phase_margin: e.decision.map(|d| d.phase.margin),
-                    gesture: e
-                        .decision
-                        .and_then(|d| d.gesture)
-                        .map(|g| library.labels[g.label as usize].clone()),
-                    gesture_margin: e.decision.and_then(|d| d.gesture).map(|g| g.margin),
-                    runner_up: e
-                        .decision
-                        .and_then(|d| d.gesture)
-                        .and_then(|g| g.runner_up)
-                        .map(|l| library.labels[l as usize].clone()),
+                    phase: d.map(|d| d.phase.phase.name()),
+                    phase_margin: d.map(|d| d.phase.margin),
+                    gesture: gesture.and_then(name),
+                    gesture_margin: g.map(|g| g.margin),
+                    runner_up: g.and_then(|g| g.runner_up).and_then(name),
                     library_source: seg.map(|s| library.sources[s.source as usize].clone()),
                     library_frames: seg.map(|s| (s.start, s.end)),
                     library_label: best

@@ -1,6 +1,6 @@
 //! `fmgpu eval`: leave-one-out cross-validation of the method and its baselines over a
 //! labelled set of captures.
-use super::common::{collect_inputs, progress_bar, HandArg, LabelArgs};
+use super::common::{collect_inputs, progress_bar, HandArg, LabelArgs, MethodArgs};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
@@ -33,9 +33,8 @@ pub struct EvalArgs {
     cv: CvArg,
     #[arg(long, value_enum, default_value = "both")]
     hand: HandArg,
-    /// Blend the k best retrievals (1 = the single best).
-    #[arg(long, default_value_t = 1)]
-    blend: usize,
+    #[command(flatten)]
+    method_args: MethodArgs,
     /// Skip the finger-pose oracle (it warps every pair of segments).
     #[arg(long)]
     no_oracle: bool,
@@ -45,6 +44,9 @@ pub struct EvalArgs {
     /// Print JSON.
     #[arg(long)]
     json: bool,
+    /// With --json, include every held-out segment's outcome per method.
+    #[arg(long, requires = "json")]
+    details: bool,
 }
 
 pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
@@ -73,9 +75,12 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
         },
         sides: args.hand.sides(),
         oracle: !args.no_oracle,
+        details: args.details,
         ..Default::default()
     };
-    options.estimate.blend = args.blend.max(1);
+    options.estimate.blend = args.method_args.blend.max(1);
+    options.estimate.position_weight = args.method_args.position_weight;
+    options.estimate.model = args.method_args.model_options();
     let t0 = std::time::Instant::now();
     let result = cross_validate(&backend, &library, &options)?;
     if args.json {
@@ -120,9 +125,22 @@ fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f
                 .map_or("-".into(), |e| format!("{e:.2}°")),
         );
     }
-    println!("\n  phase rule (Eq. 1):");
-    for (rule, acc) in &r.phase_rules {
-        println!("    {:<5} {:>7}", rule.name(), pct(Some(*acc)));
+    println!(
+        "\n  phase decision alone (eq1: or/and/sum; six features: printed/gaussian/pooled/knn):"
+    );
+    let line: Vec<String> = r
+        .phase_choices
+        .iter()
+        .map(|(name, acc)| format!("{name} {}", pct(Some(*acc))))
+        .collect();
+    println!("    {}", line.join(", "));
+    if !r.auto_phase_choices.is_empty() {
+        let choices: Vec<String> = r
+            .auto_phase_choices
+            .iter()
+            .map(|(s, n)| format!("{s} ×{n}"))
+            .collect();
+        println!("  auto phase chose: {}", choices.join(", "));
     }
     if !r.auto_choices.is_empty() {
         let choices: Vec<String> = r
@@ -130,7 +148,7 @@ fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f
             .iter()
             .map(|(s, n)| format!("{s} ×{n}"))
             .collect();
-        println!("\n  auto chose: {}", choices.join(", "));
+        println!("  auto scorer chose: {}", choices.join(", "));
     }
     for (side, w) in &r.joerg_weights {
         println!(

@@ -231,14 +231,24 @@ impl TypeModel {
     }
 }
 
+/// Types with a finite score, best (lowest) first; ties go to the lower label.
+pub fn ranking(scores: &[f32]) -> Vec<u32> {
+    let mut order: Vec<u32> = (0..scores.len() as u32)
+        .filter(|&i| scores[i as usize].is_finite())
+        .collect();
+    order.sort_by(|&a, &b| {
+        scores[a as usize]
+            .total_cmp(&scores[b as usize])
+            .then(a.cmp(&b))
+    });
+    order
+}
+
 /// Winner and margin of a score vector (lower wins; ties go to the lower label).
 pub fn decide(scores: &[f32]) -> Option<TypeDecision> {
-    let mut order: Vec<usize> = (0..scores.len())
-        .filter(|&i| scores[i].is_finite())
-        .collect();
-    order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
-    let best = *order.first()?;
-    let second = order.get(1).copied();
+    let order = ranking(scores);
+    let best = *order.first()? as usize;
+    let second = order.get(1).map(|&s| s as usize);
     Some(TypeDecision {
         label: best as u32,
         score: scores[best],

@@ -1,14 +1,15 @@
 //! The fitted method for one hand of a library: phase centroids, gesture-type statistics,
 //! the scorer to use, and the candidate sets retrieval searches. Fitting takes a filter, so
 //! cross-validation fits the very same model on the library minus the held-out segments.
-use super::gesture_type::{choose_scorer, Scorer, TypeDecision, TypeModel};
+use super::gesture_type::{choose_scorer, decide, ranking, Scorer, TypeDecision, TypeModel};
 use super::phase::{PhaseDecision, PhaseModel, PhaseRule};
 use super::stats::FeatureRow;
 use crate::engine::SegmentFeatures;
-use crate::library::Library;
+use crate::library::{Library, LibrarySegment};
 use crate::mocap::hand::HandSide;
-use crate::motion::Phase;
+use crate::motion::{Phase, Role};
 use serde::Serialize;
+use std::collections::BTreeMap;
 
 /// Which scorer decides the gesture type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -35,11 +36,153 @@ impl ScorerChoice {
     }
 }
 
+/// How the phase of a segment is decided.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PhaseChoice {
+    /// Eq. 1–3: travelled distance and mean orientation against the active and passive
+    /// centroids, combined by the rule.
+    Eq1(PhaseRule),
+    /// All six features, active and passive as two classes under a type scorer.
+    Features(Scorer),
+    /// Whichever of the above has the best leave-one-out accuracy on the library.
+    Auto,
+}
+
+impl PhaseChoice {
+    /// Every concrete choice, the paper's first (ties in `auto` go to the earlier).
+    pub fn all() -> Vec<PhaseChoice> {
+        let mut v: Vec<PhaseChoice> = PhaseRule::ALL
+            .iter()
+            .map(|&r| PhaseChoice::Eq1(r))
+            .collect();
+        v.extend(Scorer::ALL.iter().map(|&s| PhaseChoice::Features(s)));
+        v
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            PhaseChoice::Eq1(r) => r.name(),
+            PhaseChoice::Features(s) => s.name(),
+            PhaseChoice::Auto => "auto",
+        }
+    }
+
+    /// `or`, `and`, `sum` (Eq. 1), a scorer name (all six features), or `auto`.
+    pub fn parse(name: &str) -> Option<PhaseChoice> {
+        match name {
+            "auto" => Some(PhaseChoice::Auto),
+            _ => PhaseRule::parse(name)
+                .map(PhaseChoice::Eq1)
+                .or_else(|| Scorer::parse(name).map(PhaseChoice::Features)),
+        }
+    }
+}
+
+/// A fitted phase classifier.
+#[derive(Clone, Debug)]
+pub enum PhaseClassifier {
+    Eq1(PhaseModel, PhaseRule),
+    /// Class 0 passive, class 1 active.
+    Features(TypeModel, Scorer),
+}
+
+impl PhaseClassifier {
+    /// Fits `choice` (not `Auto`); `None` without both phases among the rows.
+    pub fn fit(
+        rows: &[FeatureRow],
+        phases: &[Phase],
+        choice: PhaseChoice,
+        k: usize,
+    ) -> Option<Self> {
+        match choice {
+            PhaseChoice::Eq1(rule) => {
+                PhaseModel::fit(rows.iter().zip(phases.iter().copied())).map(|m| Self::Eq1(m, rule))
+            }
+            PhaseChoice::Features(scorer) => {
+                let classes: Vec<u32> = phases
+                    .iter()
+                    .map(|&p| u32::from(p == Phase::Active))
+                    .collect();
+                let both = classes.contains(&0) && classes.contains(&1);
+                both.then(|| Self::Features(TypeModel::fit(rows, &classes, 2, k), scorer))
+            }
+            PhaseChoice::Auto => None,
+        }
+    }
+
+    pub fn classify(&self, row: &FeatureRow) -> PhaseDecision {
+        match self {
+            Self::Eq1(m, rule) => m.classify(row, *rule),
+            Self::Features(m, scorer) => match m.classify(row, *scorer) {
+                Some(d) => PhaseDecision {
+                    phase: if d.label == 1 {
+                        Phase::Active
+                    } else {
+                        Phase::Passive
+                    },
+                    margin: d.margin,
+                },
+                None => PhaseDecision {
+                    phase: Phase::Passive,
+                    margin: 0.0,
+                },
+            },
+        }
+    }
+
+    pub fn choice(&self) -> PhaseChoice {
+        match self {
+            Self::Eq1(_, r) => PhaseChoice::Eq1(*r),
+            Self::Features(_, s) => PhaseChoice::Features(*s),
+        }
+    }
+}
+
+/// Leave-one-out phase accuracy of `choice` over the rows at `held` (each classified by a
+/// classifier fitted on all the other rows).
+pub fn phase_loo_accuracy(
+    rows: &[FeatureRow],
+    phases: &[Phase],
+    choice: PhaseChoice,
+    k: usize,
+    held: &[usize],
+) -> f32 {
+    if held.is_empty() {
+        return 0.0;
+    }
+    let correct = held
+        .iter()
+        .filter(|&&i| {
+            let r: Vec<FeatureRow> = rows
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, r)| *r)
+                .collect();
+            let p: Vec<Phase> = phases
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, p)| *p)
+                .collect();
+            PhaseClassifier::fit(&r, &p, choice, k)
+                .is_some_and(|c| c.classify(&rows[i]).phase == phases[i])
+        })
+        .count();
+    correct as f32 / held.len() as f32
+}
+
 /// Settings of the phase and type stages.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct ModelOptions {
-    pub phase_rule: PhaseRule,
+    pub phase: PhaseChoice,
     pub scorer: ScorerChoice,
+    /// Retrieval searches the active segments of this many best-scoring types (1 = only
+    /// the estimated type, as in the paper); the retrieved segment's type is the answer.
+    pub type_shortlist: usize,
+    /// How a passive segment's retrieval uses its neighbouring stroke.
+    pub passive_context: PassiveContext,
     /// Neighbours for the k-NN scorer.
     pub knn_k: usize,
     /// `auto` leaves out at most this many segments when it compares scorers, so the
@@ -50,11 +193,208 @@ pub struct ModelOptions {
 impl Default for ModelOptions {
     fn default() -> Self {
         ModelOptions {
-            phase_rule: PhaseRule::Sum,
+            phase: PhaseChoice::Auto,
             scorer: ScorerChoice::Auto,
+            type_shortlist: 1,
+            passive_context: PassiveContext::Take,
             knn_k: 5,
             auto_max_held_out: 600,
         }
+    }
+}
+
+/// A set of library segments retrieval may search.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+pub enum Group {
+    /// The active segments of one gesture type.
+    Type(u32),
+    /// The passive segments of one role whose take has this label (a preparation or
+    /// retraction belongs to the gesture it surrounds).
+    Passive(Role, Option<u32>),
+    /// The passive segments of one role.
+    PassiveRole(Role),
+    AllPassive,
+    All,
+}
+
+impl Group {
+    /// Whether a library segment (with its role) belongs to the group.
+    pub fn contains(self, segment: &LibrarySegment, role: Role) -> bool {
+        match self {
+            Group::Type(t) => segment.phase == Phase::Active && segment.label == Some(t),
+            Group::Passive(r, l) => {
+                segment.phase == Phase::Passive && role == r && segment.label == l
+            }
+            Group::PassiveRole(r) => segment.phase == Phase::Passive && role == r,
+            Group::AllPassive => segment.phase == Phase::Passive,
+            Group::All => true,
+        }
+    }
+
+    /// The groups a segment belongs to.
+    fn of(segment: &LibrarySegment, role: Role) -> Vec<Group> {
+        match segment.phase {
+            Phase::Active => segment
+                .label
+                .map(Group::Type)
+                .into_iter()
+                .chain([Group::All])
+                .collect(),
+            Phase::Passive => vec![
+                Group::Passive(role, segment.label),
+                Group::PassiveRole(role),
+                Group::AllPassive,
+                Group::All,
+            ],
+        }
+    }
+}
+
+/// How a passive segment's retrieval uses the stroke it prepares or retracts from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PassiveContext {
+    /// Search every passive segment (the paper).
+    Off,
+    /// Search the passive segments of the same role whose take has the stroke's type.
+    Type,
+    /// Take the library preparation (or retraction) that belongs to the stroke retrieved
+    /// for the neighbouring segment: the same performance, continuous at the join; `Type`
+    /// where there is none.
+    Take,
+}
+
+impl PassiveContext {
+    pub const ALL: [PassiveContext; 3] = [
+        PassiveContext::Off,
+        PassiveContext::Type,
+        PassiveContext::Take,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            PassiveContext::Off => "off",
+            PassiveContext::Type => "type",
+            PassiveContext::Take => "take",
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|c| c.name() == name)
+    }
+}
+
+/// What retrieval knows of a segment's place in its take: its role, and the gesture type
+/// estimated for the active segment it prepares or retracts from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct Context {
+    pub role: Role,
+    pub neighbour_type: Option<u32>,
+    /// Index (in the take) of that active segment, and whether it comes before this one.
+    pub neighbour: Option<usize>,
+    pub neighbour_before: bool,
+}
+
+/// The contexts of a take's segments from their decisions, in take order: a preparation
+/// looks at the segment after it, a retraction at the one before, a passive segment
+/// between strokes at the one before (else after).
+pub fn contexts(decisions: &[Decision]) -> Vec<Context> {
+    let n = decisions.len();
+    let active = |i: usize| -> Option<(usize, u32)> {
+        let d = decisions.get(i)?;
+        let t = d.shortlist.first().copied()?;
+        (d.phase.phase == Phase::Active).then_some((i, t))
+    };
+    (0..n)
+        .map(|i| {
+            let role = Role::of(i, n);
+            let neighbour = match role {
+                Role::Only => None,
+                Role::First => active(i + 1),
+                Role::Last => i.checked_sub(1).and_then(active),
+                Role::Middle => i.checked_sub(1).and_then(active).or_else(|| active(i + 1)),
+            };
+            Context {
+                role,
+                neighbour_type: neighbour.map(|n| n.1),
+                neighbour: neighbour.map(|n| n.0),
+                neighbour_before: neighbour.is_some_and(|n| n.0 < i),
+            }
+        })
+        .collect()
+}
+
+/// The library passive segments that belong to the strokes retrieved for a passive
+/// segment's neighbour: the one before each stroke for a preparation (or a passive
+/// segment after its stroke), the one after it for a retraction. Only passive segments
+/// `allowed` keeps, best stroke first.
+pub fn adjacent_passives(
+    library: &Library,
+    strokes: &[u32],
+    context: &Context,
+    allowed: impl Fn(u32) -> bool,
+) -> Vec<u32> {
+    if context.neighbour.is_none() {
+        return Vec::new();
+    }
+    // A passive segment after its stroke is that stroke's retraction, one before it its
+    // preparation.
+    let after = context.neighbour_before;
+    let mut out = Vec::new();
+    for &s in strokes {
+        if let Some(p) = library.adjacent(s as usize, after) {
+            let p = p as u32;
+            if library.segments[p as usize].phase == Phase::Passive
+                && allowed(p)
+                && !out.contains(&p)
+            {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
+/// The groups retrieval searches for a decision, the narrowest first that is not empty:
+/// the shortlisted types for an active segment; for a passive one, the passive segments
+/// of its role and its gesture's type, else of its role, else all passive segments (with
+/// `use_context` off, all passive segments); every segment when nothing else has members.
+pub fn groups_for(
+    decision: &Decision,
+    context: Option<&Context>,
+    passive_context: PassiveContext,
+    has_members: impl Fn(Group) -> bool,
+) -> Vec<Group> {
+    let use_context = passive_context != PassiveContext::Off;
+    let chosen: Vec<Group> = match decision.phase.phase {
+        Phase::Active => decision
+            .shortlist
+            .iter()
+            .map(|&t| Group::Type(t))
+            .filter(|&g| has_members(g))
+            .collect(),
+        Phase::Passive => {
+            let mut tries = Vec::new();
+            if let (true, Some(c)) = (use_context, context) {
+                if c.role != Role::Middle {
+                    if c.neighbour_type.is_some() {
+                        tries.push(Group::Passive(c.role, c.neighbour_type));
+                    }
+                    tries.push(Group::PassiveRole(c.role));
+                }
+            }
+            tries.push(Group::AllPassive);
+            tries
+                .into_iter()
+                .find(|&g| has_members(g))
+                .into_iter()
+                .collect()
+        }
+    };
+    if chosen.is_empty() {
+        vec![Group::All]
+    } else {
+        chosen
     }
 }
 
@@ -76,26 +416,33 @@ pub enum ModelError {
 #[derive(Clone, Debug)]
 pub struct Model {
     pub side: HandSide,
-    pub phase: PhaseModel,
+    pub phase: PhaseClassifier,
+    /// With `auto`, every phase choice's leave-one-out accuracy.
+    pub phase_accuracy: Vec<(PhaseChoice, f32)>,
     pub types: TypeModel,
-    pub phase_rule: PhaseRule,
+    pub type_shortlist: usize,
     /// The scorer in use, and, when `auto` chose it, every scorer's leave-one-out accuracy.
     pub scorer: Scorer,
     pub scorer_accuracy: Vec<(Scorer, f32)>,
-    /// Library indices of the passive segments retrieval searches for a passive input.
-    pub passive: Vec<u32>,
-    /// Per label, the library indices of its active segments.
-    pub by_type: Vec<Vec<u32>>,
+    pub passive_context: PassiveContext,
+    /// The library indices (sorted) of every non-empty group.
+    pub groups: BTreeMap<Group, Vec<u32>>,
     /// Every segment of this hand the model may use (the `flat` method's candidates).
     pub all: Vec<u32>,
+    /// The feature rows and phases the phase stage was fitted on (in `all` order), so other
+    /// phase choices can be fitted on the same data.
+    pub phase_rows: Vec<FeatureRow>,
+    pub phases: Vec<Phase>,
 }
 
 /// The phase and type decisions for one segment, and where retrieval should look.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Decision {
     pub phase: PhaseDecision,
     /// For active segments.
     pub gesture: Option<TypeDecision>,
+    /// For active segments: the types retrieval searches, best first.
+    pub shortlist: Vec<u32>,
 }
 
 impl From<&SegmentFeatures> for FeatureRow {
@@ -123,19 +470,20 @@ impl Model {
     ) -> Result<Model, ModelError> {
         let n_types = library.labels.len();
         let mut all = Vec::new();
-        let mut passive = Vec::new();
-        let mut by_type = vec![Vec::new(); n_types];
+        let mut groups: BTreeMap<Group, Vec<u32>> = BTreeMap::new();
         for (i, s) in library.segments.iter().enumerate() {
             if s.side != side || !allowed(i) {
                 continue;
             }
             all.push(i as u32);
-            match (s.phase, s.label) {
-                (Phase::Passive, _) => passive.push(i as u32),
-                (Phase::Active, Some(l)) => by_type[l as usize].push(i as u32),
-                (Phase::Active, None) => {}
+            for g in Group::of(s, library.role(i)) {
+                groups.entry(g).or_default().push(i as u32);
             }
         }
+        let passive = groups.get(&Group::AllPassive).cloned().unwrap_or_default();
+        let by_type: Vec<&[u32]> = (0..n_types as u32)
+            .map(|t| groups.get(&Group::Type(t)).map_or(&[][..], Vec::as_slice))
+            .collect();
         if all.is_empty() {
             return Err(ModelError::NoSegments { side });
         }
@@ -146,20 +494,43 @@ impl Model {
                 (FeatureRow::from(&s.features), s.phase)
             })
             .collect();
-        let phase = PhaseModel::fit(rows.iter().map(|(r, p)| (r, *p))).ok_or({
-            ModelError::OnePhaseOnly {
+        let (phase_rows, phases): (Vec<FeatureRow>, Vec<Phase>) = rows.into_iter().unzip();
+        if !phases.contains(&Phase::Active) || !phases.contains(&Phase::Passive) {
+            return Err(ModelError::OnePhaseOnly {
                 side,
                 present: if passive.is_empty() {
                     "active"
                 } else {
                     "passive"
                 },
+            });
+        }
+        let (phase_choice, phase_accuracy) = match options.phase {
+            PhaseChoice::Auto => {
+                let held = spread_sample(phase_rows.len(), options.auto_max_held_out);
+                let acc: Vec<(PhaseChoice, f32)> = PhaseChoice::all()
+                    .into_iter()
+                    .map(|c| {
+                        (
+                            c,
+                            phase_loo_accuracy(&phase_rows, &phases, c, options.knn_k, &held),
+                        )
+                    })
+                    .collect();
+                (best_of(&acc), acc)
             }
-        })?;
+            c => (c, Vec::new()),
+        };
+        let phase = PhaseClassifier::fit(&phase_rows, &phases, phase_choice, options.knn_k).ok_or(
+            ModelError::OnePhaseOnly {
+                side,
+                present: "passive",
+            },
+        )?;
         let mut type_rows = Vec::new();
         let mut type_labels = Vec::new();
         for (t, members) in by_type.iter().enumerate() {
-            for &i in members {
+            for &i in members.iter() {
                 type_rows.push(FeatureRow::from(&library.segments[i as usize].features));
                 type_labels.push(t as u32);
             }
@@ -183,41 +554,93 @@ impl Model {
         Ok(Model {
             side,
             phase,
+            phase_accuracy,
             types: TypeModel::fit(&type_rows, &type_labels, n_types, options.knn_k),
-            phase_rule: options.phase_rule,
+            type_shortlist: options.type_shortlist.max(1),
             scorer,
             scorer_accuracy,
-            passive,
-            by_type,
+            passive_context: options.passive_context,
+            groups,
             all,
+            phase_rows,
+            phases,
         })
     }
 
     /// Phase, then (for an active segment) gesture type.
     pub fn decide(&self, features: &SegmentFeatures) -> Decision {
-        let row = FeatureRow::from(features);
-        let phase = self.phase.classify(&row, self.phase_rule);
-        let gesture = match phase.phase {
-            Phase::Active => self.types.classify(&row, self.scorer),
-            Phase::Passive => None,
-        };
-        Decision { phase, gesture }
+        self.decide_with(features, self.scorer)
     }
 
-    /// The library segments retrieval searches for a decision: the estimated type's active
-    /// segments, or the passive set. Falls back to every segment when that set is empty.
-    pub fn candidates(&self, decision: &Decision) -> &[u32] {
-        let set = match (decision.phase.phase, decision.gesture) {
-            (Phase::Active, Some(g)) => &self.by_type[g.label as usize],
-            (Phase::Active, None) => &self.all,
-            (Phase::Passive, _) => &self.passive,
-        };
-        if set.is_empty() {
-            &self.all
-        } else {
-            set
+    /// As [`Model::decide`], with another type scorer.
+    pub fn decide_with(&self, features: &SegmentFeatures, scorer: Scorer) -> Decision {
+        let row = FeatureRow::from(features);
+        let phase = self.phase.classify(&row);
+        match phase.phase {
+            Phase::Active => self.type_stage(&row, scorer, phase),
+            Phase::Passive => Decision {
+                phase,
+                gesture: None,
+                shortlist: Vec::new(),
+            },
         }
     }
+
+    /// The type stage alone, for a segment known to be active (the paper's protocol for
+    /// evaluating gesture types).
+    pub fn decide_active(&self, features: &SegmentFeatures, scorer: Scorer) -> Decision {
+        let known = PhaseDecision {
+            phase: Phase::Active,
+            margin: f32::INFINITY,
+        };
+        self.type_stage(&FeatureRow::from(features), scorer, known)
+    }
+
+    fn type_stage(&self, row: &FeatureRow, scorer: Scorer, phase: PhaseDecision) -> Decision {
+        let scores = self.types.scores(row, scorer);
+        let mut shortlist = ranking(&scores);
+        shortlist.truncate(self.type_shortlist);
+        Decision {
+            phase,
+            gesture: decide(&scores),
+            shortlist,
+        }
+    }
+
+    /// The groups retrieval searches for a decision in its context.
+    pub fn groups_for(&self, decision: &Decision, context: Option<&Context>) -> Vec<Group> {
+        groups_for(decision, context, self.passive_context, |g| {
+            self.groups.contains_key(&g)
+        })
+    }
+
+    /// The library segments of a group (sorted; empty if the group has none).
+    pub fn members(&self, group: Group) -> &[u32] {
+        self.groups.get(&group).map_or(&[], Vec::as_slice)
+    }
+
+    /// The library segments retrieval searches for a decision in its context (sorted).
+    pub fn candidates(&self, decision: &Decision, context: Option<&Context>) -> Vec<u32> {
+        let mut set: Vec<u32> = self
+            .groups_for(decision, context)
+            .into_iter()
+            .flat_map(|g| self.members(g).iter().copied())
+            .collect();
+        set.sort_unstable();
+        set.dedup();
+        set
+    }
+}
+
+/// The choice with the highest accuracy; ties go to the earlier.
+fn best_of<T: Copy>(accuracies: &[(T, f32)]) -> T {
+    let mut best = accuracies[0];
+    for &(c, a) in &accuracies[1..] {
+        if a > best.1 {
+            best = (c, a);
+        }
+    }
+    best.0
 }
 
 /// At most `max` indices spread evenly over `0..n` (all of them when n ≤ max).

@@ -2,8 +2,12 @@
 //! resident on the backend, and per input take the decisions, the retrieval and the
 //! input-aligned finger motion of every segment.
 use super::joerg::{self, JoergWeights};
-use super::model::{Decision, Model, ModelOptions};
-use super::retrieve::{align, blended_fingers, pairwise_matrix, AlignedRetrieval, ResidentSet};
+use super::model::{
+    adjacent_passives, contexts, Decision, Group, Model, ModelOptions, PassiveContext,
+};
+use super::retrieve::{
+    align, blended_fingers, pairwise_matrix, AlignedRetrieval, ResidentSet, RetrievalSpace,
+};
 use crate::engine::{Backend, EngineError, Neighbor, SegmentFeatures, Trajectories};
 use crate::library::{Library, LibraryError};
 use crate::mocap::hand::HandSide;
@@ -12,6 +16,8 @@ use crate::motion::fingers::HandLayout;
 use crate::motion::Phase;
 use glam::Quat;
 use serde::Serialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::{Arc, Mutex};
 
 /// Which estimation method runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -52,6 +58,8 @@ pub struct EstimateOptions {
     pub joerg_candidates: usize,
     /// Segments sampled to fit the Jörg weights (all pairs among them are warped).
     pub joerg_fit_sample: usize,
+    /// Weight of the wrist position in the retrieval DTW (0 = orientation only, Eq. 10).
+    pub position_weight: f32,
 }
 
 impl Default for EstimateOptions {
@@ -62,6 +70,7 @@ impl Default for EstimateOptions {
             blend: 1,
             joerg_candidates: 10,
             joerg_fit_sample: 400,
+            position_weight: 0.0,
         }
     }
 }
@@ -103,9 +112,8 @@ pub struct Estimator<'a, B: Backend> {
     pub joerg: Option<JoergWeights>,
     /// Every segment of this hand (flat retrieval, alignment).
     all: ResidentSet<B>,
-    /// The passive set and each type's active set (mousas).
-    passive: Option<ResidentSet<B>>,
-    by_type: Vec<ResidentSet<B>>,
+    /// The candidate groups (mousas), uploaded when first searched.
+    groups: Mutex<BTreeMap<Group, Arc<ResidentSet<B>>>>,
     /// The four Jörg trajectory sets of every segment of this hand.
     joerg_sets: Option<[B::Refs; 4]>,
 }
@@ -123,7 +131,8 @@ impl<'a, B: Backend> Estimator<'a, B> {
         if members.is_empty() {
             return Err(super::model::ModelError::NoSegments { side }.into());
         }
-        let all = ResidentSet::upload(backend, library, &members)?;
+        let space = RetrievalSpace::for_hand(library, &members, options.position_weight);
+        let all = ResidentSet::upload(backend, library, &members, space)?;
         let mut estimator = Estimator {
             backend,
             library,
@@ -132,20 +141,12 @@ impl<'a, B: Backend> Estimator<'a, B> {
             model: None,
             joerg: None,
             all,
-            passive: None,
-            by_type: Vec::new(),
+            groups: Mutex::new(BTreeMap::new()),
             joerg_sets: None,
         };
         match options.method {
             Method::Mousas => {
-                let model = Model::fit(library, side, |_| true, &options.model)?;
-                estimator.passive = Some(ResidentSet::upload(backend, library, &model.passive)?);
-                for set in &model.by_type {
-                    estimator
-                        .by_type
-                        .push(ResidentSet::upload(backend, library, set)?);
-                }
-                estimator.model = Some(model);
+                estimator.model = Some(Model::fit(library, side, |_| true, &options.model)?);
             }
             Method::Flat => {}
             Method::Joerg2012 => {
@@ -184,9 +185,10 @@ impl<'a, B: Backend> Estimator<'a, B> {
         take: &HandTake,
         features: &[SegmentFeatures],
     ) -> Result<Vec<SegmentEstimate>, EstimateError> {
-        let mut queries = Trajectories::new(4).map_err(EstimateError::Engine)?;
+        let space = self.all.space;
+        let mut queries = Trajectories::new(space.dim()).map_err(EstimateError::Engine)?;
         for s in &take.segments {
-            queries.push_quats(take.orientations(s))?;
+            space.push(&mut queries, take.orientations(s), take.positions(s))?;
         }
         let k = self.options.blend.max(1);
         let (decisions, retrieved): Retrieved = match self.options.method {
@@ -226,49 +228,116 @@ impl<'a, B: Backend> Estimator<'a, B> {
             .as_ref()
             .ok_or(EstimateError::NoInput(self.side))?;
         let decisions: Vec<Decision> = features.iter().map(|f| model.decide(f)).collect();
-        let mut retrieved = vec![Vec::new(); decisions.len()];
-        // One batched search per candidate set.
-        let sets = self.passive.iter().chain(&self.by_type).enumerate();
-        for (set_id, set) in sets {
+        let contexts = contexts(&decisions);
+        let searched: Vec<Vec<Group>> = decisions
+            .iter()
+            .zip(&contexts)
+            .map(|(d, c)| model.groups_for(d, Some(c)))
+            .collect();
+        // One batched search per group; a segment's k nearest over several groups are the
+        // k nearest of their merged lists.
+        let mut found: Vec<Vec<Neighbor>> = vec![Vec::new(); decisions.len()];
+        let all_groups: BTreeSet<Group> = searched.iter().flatten().copied().collect();
+        for group in all_groups {
             let wanted: Vec<usize> = (0..decisions.len())
-                .filter(|&q| self.set_of(model, &decisions[q]) == Some(set_id))
+                .filter(|&q| searched[q].contains(&group))
                 .collect();
-            if wanted.is_empty() {
-                continue;
-            }
+            let set = self.group_set(model, group)?;
             let sub = subset(queries, &wanted)?;
             for (q, row) in wanted.iter().zip(set.nearest(self.backend, &sub, k)?) {
-                retrieved[*q] = row;
+                found[*q].extend(row);
             }
         }
-        // Decisions whose set is empty fall back to the whole hand.
-        let fallback: Vec<usize> = (0..decisions.len())
-            .filter(|&q| self.set_of(model, &decisions[q]).is_none())
-            .collect();
-        if !fallback.is_empty() {
-            let sub = subset(queries, &fallback)?;
-            for (q, row) in fallback
-                .iter()
-                .zip(self.all.nearest(self.backend, &sub, k)?)
-            {
-                retrieved[*q] = row;
-            }
+        for row in &mut found {
+            row.sort_by(|a, b| {
+                a.distance
+                    .total_cmp(&b.distance)
+                    .then(a.index.cmp(&b.index))
+            });
+            row.dedup_by_key(|n| n.index);
+            row.truncate(k);
         }
-        Ok((decisions.into_iter().map(Some).collect(), retrieved))
+        if model.passive_context == PassiveContext::Take {
+            self.take_coherent_passives(queries, &decisions, &contexts, &mut found, k)?;
+        }
+        Ok((decisions.into_iter().map(Some).collect(), found))
     }
 
-    /// Index into passive-then-types of the set a decision searches, if it is not empty.
-    fn set_of(&self, model: &Model, d: &Decision) -> Option<usize> {
-        let id = match (d.phase.phase, d.gesture) {
-            (Phase::Passive, _) => 0,
-            (Phase::Active, Some(g)) => 1 + g.label as usize,
-            (Phase::Active, None) => return None,
+    /// Re-retrieves each passive segment next to a stroke from the library preparations or
+    /// retractions of the strokes retrieved for it (see [`PassiveContext::Take`]).
+    fn take_coherent_passives(
+        &self,
+        queries: &Trajectories,
+        decisions: &[Decision],
+        contexts: &[super::model::Context],
+        found: &mut [Vec<Neighbor>],
+        k: usize,
+    ) -> Result<(), EstimateError> {
+        let mut pairs = Vec::new();
+        let mut owners = Vec::new();
+        for (q, (d, c)) in decisions.iter().zip(contexts).enumerate() {
+            if d.phase.phase != Phase::Passive {
+                continue;
+            }
+            let strokes: Vec<u32> = c
+                .neighbour
+                .map(|j| found[j].iter().map(|n| n.index).collect())
+                .unwrap_or_default();
+            for p in adjacent_passives(self.library, &strokes, c, |g| {
+                self.all.members.binary_search(&g).is_ok()
+            }) {
+                let r = self.all.members.binary_search(&p).unwrap_or(0);
+                pairs.push((q as u32, r as u32));
+                owners.push((q, p));
+            }
+        }
+        if pairs.is_empty() {
+            return Ok(());
+        }
+        let d = self.backend.dtw(
+            queries,
+            &self.all.refs,
+            crate::engine::Pairs::List(&pairs),
+            &self.all.space.dtw(),
+        )?;
+        let mut replaced: BTreeMap<usize, Vec<Neighbor>> = BTreeMap::new();
+        for ((q, p), distance) in owners.into_iter().zip(d) {
+            replaced
+                .entry(q)
+                .or_default()
+                .push(Neighbor { index: p, distance });
+        }
+        for (q, mut row) in replaced {
+            row.sort_by(|a, b| {
+                a.distance
+                    .total_cmp(&b.distance)
+                    .then(a.index.cmp(&b.index))
+            });
+            row.truncate(k);
+            found[q] = row;
+        }
+        Ok(())
+    }
+
+    /// The resident set of a group, uploaded on first use.
+    fn group_set(&self, model: &Model, group: Group) -> Result<Arc<ResidentSet<B>>, EstimateError> {
+        let mut sets = self.groups.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(s) = sets.get(&group) {
+            return Ok(Arc::clone(s));
+        }
+        let members = if group == Group::All {
+            &model.all[..]
+        } else {
+            model.members(group)
         };
-        let size = match id {
-            0 => model.passive.len(),
-            t => model.by_type.get(t - 1).map_or(0, Vec::len),
-        };
-        (size > 0).then_some(id)
+        let set = Arc::new(ResidentSet::upload(
+            self.backend,
+            self.library,
+            members,
+            self.all.space,
+        )?);
+        sets.insert(group, Arc::clone(&set));
+        Ok(set)
     }
 
     fn retrieve_joerg(

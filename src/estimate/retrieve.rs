@@ -6,23 +6,93 @@ use crate::engine::{
     Backend, DtwOptions, FrameCost, Neighbor, ReferenceSet, Result as EngineResult, Trajectories,
 };
 use crate::library::{Library, LibraryError};
-use glam::{Quat, Vec4};
+use glam::{Quat, Vec3, Vec4};
 
-/// The DTW the method retrieves with: quaternion frame cost (q and −q are one rotation),
-/// normalised by the query length as Eq. 10 does, no band.
-pub fn retrieval_dtw() -> DtwOptions {
-    DtwOptions::new()
-        .cost(FrameCost::Quaternion)
-        .normalize(true)
+/// The trajectories retrieval compares. With `position_weight` 0 they are the wrist
+/// orientations alone under the quaternion frame cost (q and −q one rotation), as Eq. 10
+/// has it; otherwise each frame also carries the wrist position scaled so that the frame
+/// cost is |Δq|² + w·|Δp|², the quaternions sign-aligned to `reference` (the hand's mean
+/// orientation) first. Distances are normalised by the query length (Eq. 10's 1/N).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct RetrievalSpace {
+    pub position_weight: f32,
+    #[serde(skip)]
+    pub reference: Quat,
 }
 
-/// Wrist-orientation trajectories of library segments, in the order given.
-pub fn orientation_set(library: &Library, segments: &[u32]) -> EngineResult<Trajectories> {
-    let mut t = Trajectories::new(4)?;
-    for &s in segments {
-        t.push_quats(library.orientations(s as usize))?;
+impl RetrievalSpace {
+    /// The paper's space: orientation only.
+    pub const ORIENTATION: RetrievalSpace = RetrievalSpace {
+        position_weight: 0.0,
+        reference: Quat::IDENTITY,
+    };
+
+    /// The space for one hand of a library: the sign reference is the mean orientation of
+    /// that hand's segments.
+    pub fn for_hand(library: &Library, members: &[u32], position_weight: f32) -> Self {
+        let reference = crate::estimate::stats::mean_quat(
+            members
+                .iter()
+                .map(|&i| library.segments[i as usize].features.mean_orientation),
+        )
+        .unwrap_or(Quat::IDENTITY);
+        RetrievalSpace {
+            position_weight: position_weight.max(0.0),
+            reference,
+        }
     }
-    Ok(t)
+
+    pub fn dtw(&self) -> DtwOptions {
+        let cost = if self.position_weight > 0.0 {
+            FrameCost::SquaredEuclidean
+        } else {
+            FrameCost::Quaternion
+        };
+        DtwOptions::new().cost(cost).normalize(true)
+    }
+
+    pub fn dim(&self) -> usize {
+        if self.position_weight > 0.0 {
+            7
+        } else {
+            4
+        }
+    }
+
+    /// Appends one trajectory in this space to `set`.
+    pub fn push(
+        &self,
+        set: &mut Trajectories,
+        rotations: &[Quat],
+        positions: &[Vec3],
+    ) -> EngineResult<()> {
+        if self.position_weight <= 0.0 {
+            return set.push_quats(rotations);
+        }
+        let w = self.position_weight.sqrt();
+        let r = Vec4::from(self.reference);
+        let mut frames = Vec::with_capacity(7 * rotations.len());
+        for (q, p) in rotations.iter().zip(positions) {
+            let v = Vec4::from(*q);
+            let v = if v.dot(r) < 0.0 { -v } else { v };
+            frames.extend_from_slice(&v.to_array());
+            frames.extend_from_slice(&(*p * w).to_array());
+        }
+        set.push(&frames)
+    }
+
+    /// The trajectories of library segments, in the order given.
+    pub fn library_set(&self, library: &Library, segments: &[u32]) -> EngineResult<Trajectories> {
+        let mut t = Trajectories::new(self.dim())?;
+        for &s in segments {
+            self.push(
+                &mut t,
+                library.orientations(s as usize),
+                library.positions(s as usize),
+            )?;
+        }
+        Ok(t)
+    }
 }
 
 /// The full `n × n` matrix of DTW distances among one set (row = query), from the
@@ -49,20 +119,30 @@ pub fn pairwise_matrix<B: Backend>(
 }
 
 /// A candidate set resident on the backend: the library indices and their uploaded
-/// orientation trajectories (uploaded once, searched by many queries).
+/// trajectories (uploaded once, searched by many queries).
 pub struct ResidentSet<B: Backend> {
     pub members: Vec<u32>,
     pub refs: B::Refs,
+    pub space: RetrievalSpace,
 }
 
 impl<B: Backend> ResidentSet<B> {
-    /// Uploads the orientation trajectories of `members` (library indices, any order).
-    pub fn upload(backend: &B, library: &Library, members: &[u32]) -> EngineResult<Self> {
+    /// Uploads the trajectories of `members` (library indices, any order).
+    pub fn upload(
+        backend: &B,
+        library: &Library,
+        members: &[u32],
+        space: RetrievalSpace,
+    ) -> EngineResult<Self> {
         let mut members = members.to_vec();
         members.sort_unstable();
         members.dedup();
-        let refs = backend.upload(&orientation_set(library, &members)?)?;
-        Ok(ResidentSet { members, refs })
+        let refs = backend.upload(&space.library_set(library, &members)?)?;
+        Ok(ResidentSet {
+            members,
+            refs,
+            space,
+        })
     }
 
     /// The `k` nearest members of each query (library indices, nearest first).
@@ -75,7 +155,7 @@ impl<B: Backend> ResidentSet<B> {
         if self.refs.is_empty() {
             return Ok(vec![Vec::new(); queries.len()]);
         }
-        let top = backend.top_k(queries, &self.refs, k, &retrieval_dtw())?;
+        let top = backend.top_k(queries, &self.refs, k, &self.space.dtw())?;
         Ok(top
             .neighbors
             .into_iter()
@@ -162,7 +242,7 @@ pub fn align<B: Backend>(
         }
     }
     let mut paths = backend
-        .warping_paths(queries, &set.refs, &pairs, &retrieval_dtw())?
+        .warping_paths(queries, &set.refs, &pairs, &set.space.dtw())?
         .into_iter();
     Ok(retrieved
         .iter()

@@ -6,15 +6,20 @@ use crate::engine::{select_top_k, Backend, EngineError, Neighbor, Trajectories};
 use crate::estimate::gesture_type::Scorer;
 use crate::estimate::joerg::{self, JoergWeights};
 use crate::estimate::model::spread_sample;
-use crate::estimate::model::{Model, ModelOptions, ScorerChoice};
-use crate::estimate::phase::PhaseRule;
+use crate::estimate::model::{
+    adjacent_passives, contexts, groups_for, Decision, Group, Model, PassiveContext, PhaseChoice,
+    PhaseClassifier, ScorerChoice,
+};
 use crate::estimate::pipeline::{finger_jump, fit_joerg_on, EstimateError, EstimateOptions};
-use crate::estimate::retrieve::{align, blended_fingers, pairwise_matrix, ResidentSet};
+use crate::estimate::retrieve::{
+    align, blended_fingers, pairwise_matrix, ResidentSet, RetrievalSpace,
+};
 use crate::estimate::stats::{angle_between, FeatureRow};
 use crate::library::{Library, LibraryError};
 use crate::mocap::hand::HandSide;
-use crate::motion::Phase;
+use crate::motion::{Phase, Role};
 use glam::{Quat, Vec4};
+use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -38,6 +43,8 @@ pub struct EvalOptions {
     pub scorers: Vec<ScorerChoice>,
     /// Also compute the finger-pose oracle (every candidate aligned: N² warping paths).
     pub oracle: bool,
+    /// Keep every held-out segment's outcome in the report.
+    pub details: bool,
 }
 
 impl Default for EvalOptions {
@@ -53,6 +60,7 @@ impl Default for EvalOptions {
             estimate: EstimateOptions::default(),
             scorers,
             oracle: true,
+            details: false,
         }
     }
 }
@@ -71,6 +79,36 @@ pub struct MethodReport {
     pub finger_error_deg: Option<f32>,
     pub segments: usize,
     pub active_labelled: usize,
+    /// Per held-out segment (with `EvalOptions::details`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub outcomes: Vec<Outcome>,
+}
+
+/// What one method made of one held-out segment.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Outcome {
+    /// The held-out library segment.
+    pub segment: u32,
+    pub phase_ok: Option<bool>,
+    /// For truly active, labelled segments.
+    pub type_ok: Option<bool>,
+    /// The estimated gesture label (index into the report's labels).
+    pub estimated_label: Option<u32>,
+    /// The library segment retrieved first.
+    pub retrieved: Option<u32>,
+    pub finger_error_deg: Option<f32>,
+}
+
+/// A held-out segment as the details list it.
+#[derive(Clone, Debug, Serialize)]
+pub struct SegmentInfo {
+    pub segment: u32,
+    pub source: String,
+    pub side: HandSide,
+    pub start: u32,
+    pub end: u32,
+    pub phase: Phase,
+    pub label: Option<String>,
 }
 
 /// The whole evaluation.
@@ -80,8 +118,10 @@ pub struct EvalReport {
     pub segments: usize,
     pub files: usize,
     pub methods: Vec<MethodReport>,
-    /// Phase accuracy of each of Eq. 1's combination rules.
-    pub phase_rules: Vec<(PhaseRule, f32)>,
+    /// Phase accuracy of each phase choice (Eq. 1's rules, and the six-feature scorers).
+    pub phase_choices: Vec<(String, f32)>,
+    /// How often `auto` chose each phase choice across the folds.
+    pub auto_phase_choices: BTreeMap<String, usize>,
     /// How often `auto` chose each scorer across the folds.
     pub auto_choices: BTreeMap<String, usize>,
     /// The Jörg weights fitted per hand.
@@ -89,6 +129,9 @@ pub struct EvalReport {
     /// Gesture labels, and the default method's type confusion counts (row: truth).
     pub labels: Vec<String>,
     pub confusion: Vec<Vec<usize>>,
+    /// Every held-out segment (with `EvalOptions::details`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub segment_info: Vec<SegmentInfo>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -104,26 +147,77 @@ pub enum EvalError {
 /// Running totals of one method.
 #[derive(Default)]
 struct Tally {
-    phase: (usize, usize),
-    gesture: (usize, usize),
+    /// Per held-out segment, in the order they were scored.
+    outcomes: BTreeMap<u32, Outcome>,
+    /// Summed angle (degrees) and count over every finger joint of every frame.
     finger: (f64, usize),
     /// Per held-out segment (global index), the retrieval to align.
     retrieved: Vec<(u32, Vec<Neighbor>)>,
 }
 
 impl Tally {
-    fn report(&self, method: String, has_phase: bool) -> MethodReport {
-        let frac = |(a, n): (usize, usize)| (n > 0).then(|| a as f32 / n as f32);
-        MethodReport {
-            method,
-            phase_accuracy: if has_phase { frac(self.phase) } else { None },
-            type_accuracy: frac(self.gesture),
-            finger_error_deg: (self.finger.1 > 0)
-                .then(|| (self.finger.0 / self.finger.1 as f64) as f32),
-            segments: self.phase.1,
-            active_labelled: self.gesture.1,
+    fn outcome(&mut self, segment: u32) -> &mut Outcome {
+        self.outcomes.entry(segment).or_insert_with(|| Outcome {
+            segment,
+            ..Default::default()
+        })
+    }
+
+    fn add_finger_error(&mut self, segment: u32, (sum, count): (f64, usize)) {
+        self.finger.0 += sum;
+        self.finger.1 += count;
+        if count > 0 {
+            self.outcome(segment).finger_error_deg = Some((sum / count as f64) as f32);
         }
     }
+
+    fn report(&self, method: String, details: bool) -> MethodReport {
+        let rate = |f: fn(&Outcome) -> Option<bool>| {
+            let (hit, n) = self
+                .outcomes
+                .values()
+                .filter_map(f)
+                .fold((0, 0), |(h, n), ok| (h + usize::from(ok), n + 1));
+            ((n > 0).then(|| hit as f32 / n as f32), n)
+        };
+        let (phase_accuracy, segments) = rate(|o| o.phase_ok);
+        let (type_accuracy, active_labelled) = rate(|o| o.type_ok);
+        MethodReport {
+            method,
+            phase_accuracy,
+            type_accuracy,
+            finger_error_deg: (self.finger.1 > 0)
+                .then(|| (self.finger.0 / self.finger.1 as f64) as f32),
+            segments,
+            active_labelled,
+            outcomes: if details {
+                self.outcomes.values().cloned().collect()
+            } else {
+                Vec::new()
+            },
+        }
+    }
+}
+
+/// What one fold found.
+struct Fold {
+    variants: Vec<Variant>,
+    /// Per [`PhaseChoice::all`], whether it got the held-out segment's phase right.
+    phase_choices: Vec<bool>,
+    auto_scorer: Option<Scorer>,
+    auto_phase: Option<PhaseChoice>,
+    flat: Vec<Neighbor>,
+}
+
+/// What one scorer variant of the paper's method made of the held-out segment.
+#[derive(Default)]
+struct Variant {
+    phase: Option<Phase>,
+    label: Option<u32>,
+    /// The type it gives when told the segment is active (the paper's protocol).
+    type_if_active: Option<u32>,
+    retrieved: Vec<Neighbor>,
+    decision: Option<Decision>,
 }
 
 /// Mean angle in degrees between predicted and true rotations, and how many were compared.
@@ -162,7 +256,7 @@ pub fn cross_validate<B: Backend>(
         names.push("oracle".into());
     }
     let mut tallies: Vec<Tally> = names.iter().map(|_| Tally::default()).collect();
-    let mut rule_tally = [(0usize, 0usize); 3];
+    let mut phase_tally = vec![(0usize, 0usize); PhaseChoice::all().len()];
 
     for &side in &options.sides {
         let members: Vec<u32> = (0..library.len() as u32)
@@ -173,24 +267,43 @@ pub fn cross_validate<B: Backend>(
         }
         report.segments += members.len();
         let side_eval = SideEval::new(backend, library, side, members, options)?;
-        side_eval.run(&mut tallies, &mut rule_tally, &mut report)?;
+        side_eval.run(&mut tallies, &mut phase_tally, &mut report)?;
         if let Some(w) = side_eval.joerg {
             report.joerg_weights.push((side, w));
         }
     }
-    report.phase_rules = PhaseRule::ALL
+    report.phase_choices = PhaseChoice::all()
         .iter()
-        .zip(rule_tally)
-        .map(|(&r, (a, n))| (r, if n > 0 { a as f32 / n as f32 } else { 0.0 }))
+        .zip(phase_tally)
+        .map(|(p, (a, n))| {
+            (
+                p.name().to_string(),
+                if n > 0 { a as f32 / n as f32 } else { 0.0 },
+            )
+        })
         .collect();
     report.methods = names
         .into_iter()
         .zip(&tallies)
-        .map(|(name, t)| {
-            let has_phase = name.starts_with("mousas") || name == "flat" || name == "joerg2012";
-            t.report(name, has_phase)
-        })
+        .map(|(name, t)| t.report(name, options.details))
         .collect();
+    if options.details {
+        report.segment_info = (0..library.len())
+            .filter(|&i| options.sides.contains(&library.segments[i].side))
+            .map(|i| {
+                let s = &library.segments[i];
+                SegmentInfo {
+                    segment: i as u32,
+                    source: library.sources[s.source as usize].clone(),
+                    side: s.side,
+                    start: s.start,
+                    end: s.end,
+                    phase: s.phase,
+                    label: library.label_of(i).map(str::to_string),
+                }
+            })
+            .collect();
+    }
     Ok(report)
 }
 
@@ -202,6 +315,8 @@ struct SideEval<'a, B: Backend> {
     side: HandSide,
     options: &'a EvalOptions,
     members: Vec<u32>,
+    /// Each member's role in its take.
+    roles: Vec<Role>,
     queries: Trajectories,
     all: ResidentSet<B>,
     /// `n × n` retrieval distances (row: query member, column: reference member).
@@ -219,8 +334,9 @@ impl<'a, B: Backend> SideEval<'a, B> {
         members: Vec<u32>,
         options: &'a EvalOptions,
     ) -> Result<Self, EvalError> {
-        let all = ResidentSet::upload(backend, library, &members)?;
-        let queries = crate::estimate::retrieve::orientation_set(library, &members)?;
+        let space = RetrievalSpace::for_hand(library, &members, options.estimate.position_weight);
+        let all = ResidentSet::upload(backend, library, &members, space)?;
+        let queries = space.library_set(library, &members)?;
         let mut sets = joerg::empty_sets()?;
         for &i in &members {
             let s = &library.segments[i as usize];
@@ -231,12 +347,16 @@ impl<'a, B: Backend> SideEval<'a, B> {
                 s.fps,
             )?;
         }
-        // The Jörg orientation kind uses the retrieval DTW, so one matrix serves both.
         let mut matrices: [Vec<f32>; 4] = Default::default();
         for (kind, m) in matrices.iter_mut().enumerate() {
             *m = pairwise_matrix(backend, &sets[kind], &joerg::kind_dtw(kind))?;
         }
-        let orientation = matrices[1].clone();
+        // In the paper's space the Jörg orientation kind is the retrieval DTW itself.
+        let orientation = if space.position_weight > 0.0 {
+            pairwise_matrix(backend, &queries, &space.dtw())?
+        } else {
+            matrices[1].clone()
+        };
         // Weights are fitted once per library (METHOD.md), on a sample of it.
         let n = members.len();
         let sample = spread_sample(n, options.estimate.joerg_fit_sample);
@@ -253,6 +373,7 @@ impl<'a, B: Backend> SideEval<'a, B> {
             library,
             side,
             options,
+            roles: members.iter().map(|&g| library.role(g as usize)).collect(),
             members,
             queries,
             all,
@@ -302,80 +423,55 @@ impl<'a, B: Backend> SideEval<'a, B> {
     fn run(
         &self,
         tallies: &mut [Tally],
-        rules: &mut [(usize, usize); 3],
+        phase_choices: &mut [(usize, usize)],
         report: &mut EvalReport,
     ) -> Result<(), EvalError> {
         let k = self.options.estimate.blend.max(1);
-        let n = self.n();
         let n_scorers = self.options.scorers.len();
         let (i_flat, i_joerg, i_mean) = (n_scorers, n_scorers + 1, n_scorers + 2);
         let default_scorer = self.options.estimate.model.scorer;
 
-        // The paper's method, per scorer; fitted per fold exactly as `estimate` fits.
-        for q in 0..n {
-            let allowed_global = |g: usize| {
-                let r = self.local(g as u32);
-                self.members.get(r) == Some(&(g as u32)) && self.allowed(q, r)
-            };
+        // Folds are independent: fit and decide them in parallel, tally in order.
+        let mut folds: Vec<Fold> = (0..self.n())
+            .into_par_iter()
+            .map(|q| self.fold(q, k))
+            .collect();
+        // Passive segments search in their context: the type decided for the stroke they
+        // prepare or retract from, in that segment's own fold.
+        self.retrieve_passive(&mut folds, k);
+        for (q, fold) in folds.into_iter().enumerate() {
+            let g = self.members[q];
             let (truth_phase, truth_label) = self.truth(q);
-            let features = &self.library.segments[self.members[q] as usize].features;
-            for (si, &scorer) in self.options.scorers.iter().enumerate() {
-                let model_options = ModelOptions {
-                    scorer,
-                    ..self.options.estimate.model
-                };
-                let model =
-                    match Model::fit(self.library, self.side, allowed_global, &model_options) {
-                        Ok(m) => m,
-                        // A fold that leaves no example of a phase cannot be decided.
-                        Err(_) => {
-                            tallies[si].phase.1 += 1;
-                            continue;
-                        }
-                    };
-                if si == 0 {
-                    let row = FeatureRow::from(features);
-                    for (ri, &rule) in PhaseRule::ALL.iter().enumerate() {
-                        let p = model.phase.classify(&row, rule).phase;
-                        rules[ri].0 += usize::from(p == truth_phase);
-                        rules[ri].1 += 1;
-                    }
-                }
-                if scorer == ScorerChoice::Auto {
-                    *report
-                        .auto_choices
-                        .entry(model.scorer.name().to_string())
-                        .or_default() += 1;
-                }
-                let decision = model.decide(features);
-                let t = &mut tallies[si];
-                t.phase.0 += usize::from(decision.phase.phase == truth_phase);
-                t.phase.1 += 1;
-                if let (Phase::Active, Some(label)) = (truth_phase, truth_label) {
-                    // The paper's protocol: the type of a segment known to be active.
-                    let row = FeatureRow::from(features);
-                    let got = model.types.classify(&row, model.scorer).map(|d| d.label);
-                    t.gesture.0 += usize::from(got == Some(label));
-                    t.gesture.1 += 1;
-                    if scorer == default_scorer {
-                        if let Some(g) = got {
-                            report.confusion[label as usize][g as usize] += 1;
-                        }
-                    }
-                }
-                let candidates = model.candidates(&decision);
-                t.retrieved
-                    .push((self.members[q], self.nearest(q, candidates, k)));
+            for (c, ok) in phase_choices.iter_mut().zip(&fold.phase_choices) {
+                c.0 += usize::from(*ok);
+                c.1 += 1;
             }
-
-            // Flat: the nearest of every allowed segment decides phase and type too.
-            let allowed: Vec<u32> = (0..n)
-                .filter(|&r| self.allowed(q, r))
-                .map(|r| self.members[r])
-                .collect();
-            let flat = self.nearest(q, &allowed, k);
-            self.score_by_neighbour(&mut tallies[i_flat], q, flat.first().map(|x| x.index));
-            tallies[i_flat].retrieved.push((self.members[q], flat));
+            if let Some(s) = fold.auto_scorer {
+                *report.auto_choices.entry(s.name().to_string()).or_default() += 1;
+            }
+            if let Some(p) = fold.auto_phase {
+                *report
+                    .auto_phase_choices
+                    .entry(p.name().to_string())
+                    .or_default() += 1;
+            }
+            for (si, v) in fold.variants.into_iter().enumerate() {
+                let o = tallies[si].outcome(g);
+                o.phase_ok = Some(v.phase == Some(truth_phase));
+                o.estimated_label = v.label;
+                o.retrieved = v.retrieved.first().map(|n| n.index);
+                if let (Phase::Active, Some(label)) = (truth_phase, truth_label) {
+                    o.type_ok = Some(v.type_if_active == Some(label));
+                    if self.options.scorers[si] == default_scorer {
+                        if let Some(t) = v.type_if_active {
+                            report.confusion[label as usize][t as usize] += 1;
+                        }
+                    }
+                }
+                tallies[si].retrieved.push((g, v.retrieved));
+            }
+            self.score_by_neighbour(&mut tallies[i_flat], q, fold.flat.first().map(|x| x.index));
+            tallies[i_flat].retrieved.push((g, fold.flat));
         }
 
         self.run_joerg(&mut tallies[i_joerg], k)?;
@@ -388,17 +484,178 @@ impl<'a, B: Backend> SideEval<'a, B> {
         Ok(())
     }
 
+    /// One fold: the model fitted without held-out member `q`, exactly as `estimate` fits
+    /// a library, and what each scorer variant and the flat search make of `q`.
+    fn fold(&self, q: usize, k: usize) -> Fold {
+        let allowed_global = |g: usize| {
+            let r = self.local(g as u32);
+            self.members.get(r) == Some(&(g as u32)) && self.allowed(q, r)
+        };
+        let features = &self.library.segments[self.members[q] as usize].features;
+        let row = FeatureRow::from(features);
+        let allowed: Vec<u32> = (0..self.n())
+            .filter(|&r| self.allowed(q, r))
+            .map(|r| self.members[r])
+            .collect();
+        let flat = self.nearest(q, &allowed, k);
+        let model = match Model::fit(
+            self.library,
+            self.side,
+            allowed_global,
+            &self.options.estimate.model,
+        ) {
+            Ok(m) => m,
+            // A fold that leaves no example of a phase (or no label) cannot be decided.
+            Err(_) => {
+                return Fold {
+                    variants: self
+                        .options
+                        .scorers
+                        .iter()
+                        .map(|_| Variant::default())
+                        .collect(),
+                    phase_choices: vec![false; PhaseChoice::all().len()],
+                    auto_scorer: None,
+                    auto_phase: None,
+                    flat,
+                }
+            }
+        };
+        let truth_phase = self.truth(q).0;
+        let phase_choices = PhaseChoice::all()
+            .into_iter()
+            .map(|c| {
+                let fitted =
+                    PhaseClassifier::fit(&model.phase_rows, &model.phases, c, model.types.k);
+                fitted.is_some_and(|p| p.classify(&row).phase == truth_phase)
+            })
+            .collect();
+        let variants = self
+            .options
+            .scorers
+            .iter()
+            .map(|&choice| {
+                let scorer = match choice {
+                    ScorerChoice::Auto => model.scorer,
+                    ScorerChoice::Fixed(s) => s,
+                };
+                let decision = model.decide_with(features, scorer);
+                // Passive retrieval waits for the neighbours' decisions.
+                let retrieved = match decision.phase.phase {
+                    Phase::Active => self.nearest(q, &model.candidates(&decision, None), k),
+                    Phase::Passive => Vec::new(),
+                };
+                // The paper's protocol for the type: the segment is known to be active.
+                let as_active = model.decide_active(features, scorer);
+                let type_if_active = if model.type_shortlist > 1 {
+                    self.nearest(q, &model.candidates(&as_active, None), 1)
+                        .first()
+                        .and_then(|n| self.library.segments[n.index as usize].label)
+                } else {
+                    as_active.shortlist.first().copied()
+                };
+                Variant {
+                    phase: Some(decision.phase.phase),
+                    label: decision.gesture.map(|g| g.label),
+                    type_if_active,
+                    retrieved,
+                    decision: Some(decision),
+                }
+            })
+            .collect();
+        Fold {
+            variants,
+            phase_choices,
+            auto_scorer: (!model.scorer_accuracy.is_empty()).then_some(model.scorer),
+            auto_phase: (!model.phase_accuracy.is_empty()).then(|| model.phase.choice()),
+            flat,
+        }
+    }
+
+    /// Fills in the retrieval of every passive decision, in its take's context.
+    fn retrieve_passive(&self, folds: &mut [Fold], k: usize) {
+        let use_context = self.options.estimate.model.passive_context;
+        for take in self.takes() {
+            for si in 0..self.options.scorers.len() {
+                let decisions: Option<Vec<Decision>> = take
+                    .iter()
+                    .map(|&q| folds[q].variants[si].decision.clone())
+                    .collect();
+                let Some(decisions) = decisions else { continue };
+                let contexts = contexts(&decisions);
+                let strokes = |j: usize| -> Vec<u32> {
+                    folds[take[j]].variants[si]
+                        .retrieved
+                        .iter()
+                        .map(|n| n.index)
+                        .collect()
+                };
+                let found: Vec<(usize, Vec<Neighbor>)> = take
+                    .par_iter()
+                    .zip(&decisions)
+                    .zip(&contexts)
+                    .filter(|((_, d), _)| d.phase.phase == Phase::Passive)
+                    .map(|((&q, d), ctx)| {
+                        let allowed_global = |g: u32| {
+                            let r = self.local(g);
+                            self.members.get(r) == Some(&g) && self.allowed(q, r)
+                        };
+                        if use_context == PassiveContext::Take {
+                            let own = ctx.neighbour.map(strokes).unwrap_or_default();
+                            let adjacent =
+                                adjacent_passives(self.library, &own, ctx, allowed_global);
+                            if !adjacent.is_empty() {
+                                return (q, self.nearest(q, &adjacent, k));
+                            }
+                        }
+                        let in_group = |g: Group, r: usize| {
+                            let s = &self.library.segments[self.members[r] as usize];
+                            self.allowed(q, r) && g.contains(s, self.roles[r])
+                        };
+                        let groups = groups_for(d, Some(ctx), use_context, |g| {
+                            (0..self.n()).any(|r| in_group(g, r))
+                        });
+                        let candidates: Vec<u32> = (0..self.n())
+                            .filter(|&r| groups.iter().any(|&g| in_group(g, r)))
+                            .map(|r| self.members[r])
+                            .collect();
+                        (q, self.nearest(q, &candidates, k))
+                    })
+                    .collect();
+                for (q, row) in found {
+                    folds[q].variants[si].retrieved = row;
+                }
+            }
+        }
+    }
+
+    /// The members of each take (source file) of this hand, in frame order.
+    fn takes(&self) -> Vec<Vec<usize>> {
+        let mut by_take: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+        for q in 0..self.n() {
+            let s = &self.library.segments[self.members[q] as usize];
+            by_take.entry(s.source).or_default().push(q);
+        }
+        by_take
+            .into_values()
+            .map(|mut t| {
+                t.sort_by_key(|&q| self.library.segments[self.members[q] as usize].start);
+                t
+            })
+            .collect()
+    }
+
     /// Phase and type of a method that answers with a library segment.
     fn score_by_neighbour(&self, t: &mut Tally, q: usize, chosen: Option<u32>) {
         let (truth_phase, truth_label) = self.truth(q);
         let got = chosen.map(|c| &self.library.segments[c as usize]);
-        t.phase.0 += usize::from(got.is_some_and(|s| s.phase == truth_phase));
-        t.phase.1 += 1;
+        let o = t.outcome(self.members[q]);
+        o.retrieved = chosen;
+        o.estimated_label = got.and_then(|s| s.label);
+        o.phase_ok = Some(got.is_some_and(|s| s.phase == truth_phase));
         if let (Phase::Active, Some(label)) = (truth_phase, truth_label) {
-            t.gesture.0 += usize::from(
-                got.is_some_and(|s| s.phase == Phase::Active && s.label == Some(label)),
-            );
-            t.gesture.1 += 1;
+            o.type_ok =
+                Some(got.is_some_and(|s| s.phase == Phase::Active && s.label == Some(label)));
         }
     }
 
@@ -408,13 +665,7 @@ impl<'a, B: Backend> SideEval<'a, B> {
             return Ok(());
         };
         let n = self.n();
-        let mut by_take: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
-        for q in 0..n {
-            let s = &self.library.segments[self.members[q] as usize];
-            by_take.entry(s.source).or_default().push(q);
-        }
-        for (_, mut take) in by_take {
-            take.sort_by_key(|&q| self.library.segments[self.members[q] as usize].start);
+        for take in self.takes() {
             let data: Vec<Vec<(u32, f32)>> = take
                 .iter()
                 .map(|&q| {
@@ -504,9 +755,7 @@ impl<'a, B: Backend> SideEval<'a, B> {
                 })
                 .collect();
             let predicted: Vec<Quat> = (0..truth.len()).map(|x| pose[x % j]).collect();
-            let (sum, count) = finger_error(&predicted, &truth);
-            tallies[i_mean].finger.0 += sum;
-            tallies[i_mean].finger.1 += count;
+            tallies[i_mean].add_finger_error(g as u32, finger_error(&predicted, &truth));
         }
         if self.options.oracle {
             let i_oracle = i_mean + 1;
@@ -536,9 +785,8 @@ impl<'a, B: Backend> SideEval<'a, B> {
                         best = Some(e);
                     }
                 }
-                if let Some((sum, count)) = best {
-                    tallies[i_oracle].finger.0 += sum;
-                    tallies[i_oracle].finger.1 += count;
+                if let Some(e) = best {
+                    tallies[i_oracle].add_finger_error(g as u32, e);
                 }
             }
         }
@@ -551,7 +799,7 @@ impl<'a, B: Backend> SideEval<'a, B> {
         if retrieved.is_empty() {
             return Ok(());
         }
-        let mut queries = Trajectories::new(4).map_err(EvalError::Engine)?;
+        let mut queries = Trajectories::new(self.queries.dim()).map_err(EvalError::Engine)?;
         for (g, _) in &retrieved {
             queries.push(self.queries.get(self.local(*g)))?;
         }
@@ -565,9 +813,7 @@ impl<'a, B: Backend> SideEval<'a, B> {
             let layout = &self.library.layouts[s.layout as usize];
             let predicted = blended_fingers(self.library, &a, layout)?;
             let truth = self.library.fingers(*g as usize)?;
-            let (sum, count) = finger_error(&predicted, &truth);
-            t.finger.0 += sum;
-            t.finger.1 += count;
+            t.add_finger_error(*g, finger_error(&predicted, &truth));
         }
         Ok(())
     }

@@ -11,7 +11,7 @@ use crate::engine::SegmentFeatures;
 use crate::fsutil::{atomic_write, WriteError};
 use crate::mocap::hand::HandSide;
 use crate::motion::fingers::HandLayout;
-use crate::motion::Phase;
+use crate::motion::{Phase, Role};
 use glam::{Quat, Vec3};
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
@@ -290,6 +290,35 @@ impl Library {
 
     pub fn is_empty(&self) -> bool {
         self.segments.is_empty()
+    }
+
+    /// Where a segment sits in its take: found from the segments of the same take and hand
+    /// stored next to it, sharing its boundary frames (the builder stores a take's
+    /// segments in order).
+    pub fn role(&self, segment: usize) -> Role {
+        let before = self.adjacent(segment, false).is_some();
+        let after = self.adjacent(segment, true).is_some();
+        match (before, after) {
+            (false, false) => Role::Only,
+            (false, true) => Role::First,
+            (true, true) => Role::Middle,
+            (true, false) => Role::Last,
+        }
+    }
+
+    /// The segment of the same take and hand right after (`after`) or before this one.
+    pub fn adjacent(&self, segment: usize, after: bool) -> Option<usize> {
+        let joins = |a: &LibrarySegment, b: &LibrarySegment| {
+            a.source == b.source && a.side == b.side && a.end == b.start
+        };
+        let s = self.segments.get(segment)?;
+        if after {
+            let n = self.segments.get(segment + 1)?;
+            joins(s, n).then_some(segment + 1)
+        } else {
+            let p = segment.checked_sub(1)?;
+            joins(&self.segments[p], s).then_some(p)
+        }
     }
 
     /// The label name of a segment, if it has one.

@@ -5,4 +5,4 @@ pub mod fingers;
 pub mod segment;
 pub mod wrist;
 
-pub use segment::{Phase, Segment, SegmentOptions};
+pub use segment::{Phase, Role, Segment, SegmentOptions};

@@ -21,6 +21,29 @@ impl Phase {
     }
 }
 
+/// Where a segment sits among its take's segments. For a passive segment it says what it
+/// is: the preparation (first), the retraction (last), or the whole take at rest (only).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    Only,
+    First,
+    Middle,
+    Last,
+}
+
+impl Role {
+    /// The role of segment `index` of `count`.
+    pub fn of(index: usize, count: usize) -> Role {
+        match (index == 0, index + 1 >= count) {
+            (true, true) => Role::Only,
+            (true, false) => Role::First,
+            (false, true) => Role::Last,
+            (false, false) => Role::Middle,
+        }
+    }
+}
+
 /// How maxima are found. Speeds are in arm lengths per second, so one set of defaults
 /// serves skeletons of any size and any length unit.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
