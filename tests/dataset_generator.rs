@@ -131,7 +131,7 @@ fn other_seeds_keep_the_speed_design() {
         assert_eq!(takes.len(), 83);
         for t in &takes {
             for h in &t.labels.hands {
-                let p: Vec<_> = joint_track(&t.bvh, h.hand.wrist_joint())
+                let p: Vec<_> = joint_track(&t.bvh, fmgpu::dataset::labels::wrist_joint(h.hand))
                     .into_iter()
                     .map(|x| x.0)
                     .collect();

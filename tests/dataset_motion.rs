@@ -27,7 +27,7 @@ fn phase(h: &HandLabels, p: Phase) -> (usize, usize) {
 }
 
 fn wrist(take: &Take, side: HandSide) -> Vec<DVec3> {
-    joint_track(&take.bvh, side.wrist_joint())
+    joint_track(&take.bvh, fmgpu::dataset::labels::wrist_joint(side))
         .into_iter()
         .map(|(p, _)| p)
         .collect()
@@ -212,7 +212,7 @@ fn chest(take: &Take) -> Vec<(DVec3, DQuat)> {
 
 /// The palm normal (rest −Y of the hand) in the chest frame.
 fn palm(take: &Take, side: HandSide, frame: usize) -> DVec3 {
-    let q = joint_track(&take.bvh, side.wrist_joint())[frame].1;
+    let q = joint_track(&take.bvh, fmgpu::dataset::labels::wrist_joint(side))[frame].1;
     chest(take)[frame].1.inverse() * (q * DVec3::NEG_Y)
 }
 

@@ -9,6 +9,7 @@ mod gen_dataset;
 mod index;
 mod info;
 mod inspect;
+mod segment;
 
 use clap::{Parser, Subcommand};
 use fmgpu::engine::{AnyBackend, BackendChoice};
@@ -45,6 +46,7 @@ pub struct Globals {
 #[derive(Subcommand)]
 enum Command {
     Inspect(inspect::InspectArgs),
+    Segment(segment::SegmentArgs),
     Index(index::IndexArgs),
     Estimate(estimate::EstimateArgs),
     Eval(eval::EvalArgs),
@@ -72,6 +74,7 @@ pub fn main() -> ExitCode {
     };
     let result: anyhow::Result<()> = match cli.command {
         Command::Inspect(args) => inspect::run(&args),
+        Command::Segment(args) => segment::run(&args),
         Command::Index(args) => index::run(&globals, &args),
         Command::Estimate(args) => estimate::run(&globals, &args),
         Command::Eval(args) => eval::run(&globals, &args),

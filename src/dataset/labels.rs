@@ -65,20 +65,14 @@ pub enum SegmentPhase {
     Passive,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum HandSide {
-    Left,
-    Right,
-}
+/// The hands are the crate's own (serialised `left` / `right`).
+pub use crate::mocap::hand::HandSide;
 
-impl HandSide {
-    /// The wrist joint's name in the HumanIK naming the generator uses.
-    pub fn wrist_joint(self) -> &'static str {
-        match self {
-            HandSide::Left => "LeftHand",
-            HandSide::Right => "RightHand",
-        }
+/// The wrist joint's name in the HumanIK naming the generator uses.
+pub fn wrist_joint(side: HandSide) -> &'static str {
+    match side {
+        HandSide::Left => "LeftHand",
+        HandSide::Right => "RightHand",
     }
 }
 

@@ -258,14 +258,16 @@ pub fn decide(scores: &[f32]) -> Option<TypeDecision> {
 }
 
 /// Leave-one-out accuracy of `scorer` over labelled active rows: each row is classified by
-/// a model fitted on all the others. `held_out` limits which rows are left out (all of
-/// them when `None`), to bound the cost on large libraries.
+/// a model fitted on all the others, and counts as right when its type is among the `top`
+/// best-scoring ones (1: the estimate itself). `held_out` limits which rows are left out
+/// (all of them when `None`), to bound the cost on large libraries.
 pub fn leave_one_out_accuracy(
     rows: &[FeatureRow],
     labels: &[u32],
     n_types: usize,
     k: usize,
     scorer: Scorer,
+    top: usize,
     held_out: Option<&[usize]>,
 ) -> f32 {
     let all: Vec<usize>;
@@ -284,7 +286,8 @@ pub fn leave_one_out_accuracy(
         .filter(|&&i| {
             let (r, l) = without(rows, labels, i);
             let model = TypeModel::fit(&r, &l, n_types, k);
-            model.classify(&rows[i], scorer).map(|d| d.label) == Some(labels[i])
+            let ranked = ranking(&model.scores(&rows[i], scorer));
+            ranked.iter().take(top.max(1)).any(|&t| t == labels[i])
         })
         .count();
     correct as f32 / held.len() as f32
@@ -305,21 +308,21 @@ fn without(rows: &[FeatureRow], labels: &[u32], i: usize) -> (Vec<FeatureRow>, V
 }
 
 /// The scorer with the best leave-one-out accuracy on this library (ties go to the earlier
-/// in [`Scorer::ALL`]), and every scorer's accuracy.
+/// in [`Scorer::ALL`]), and every scorer's accuracy. With `top` > 1 a row counts as right
+/// when its type is among the `top` best (what a type shortlist needs).
 pub fn choose_scorer(
     rows: &[FeatureRow],
     labels: &[u32],
     n_types: usize,
     k: usize,
+    top: usize,
     held_out: Option<&[usize]>,
 ) -> (Scorer, Vec<(Scorer, f32)>) {
     let accuracies: Vec<(Scorer, f32)> = Scorer::ALL
         .iter()
         .map(|&s| {
-            (
-                s,
-                leave_one_out_accuracy(rows, labels, n_types, k, s, held_out),
-            )
+            let acc = leave_one_out_accuracy(rows, labels, n_types, k, s, top, held_out);
+            (s, acc)
         })
         .collect();
     let best = accuracies
@@ -388,7 +391,7 @@ mod tests {
             assert_eq!(m.classify(&row(5.1, 5.0), s).unwrap().label, 1, "{s:?}");
         }
         assert_eq!(
-            leave_one_out_accuracy(&rows, &labels, 2, 3, Scorer::Pooled, None),
+            leave_one_out_accuracy(&rows, &labels, 2, 3, Scorer::Pooled, 1, None),
             1.0
         );
     }

@@ -195,7 +195,7 @@ impl Default for ModelOptions {
         ModelOptions {
             phase: PhaseChoice::Auto,
             scorer: ScorerChoice::Auto,
-            type_shortlist: 1,
+            type_shortlist: 2,
             passive_context: PassiveContext::Take,
             knn_k: 5,
             auto_max_held_out: 600,
@@ -542,11 +542,13 @@ impl Model {
             ScorerChoice::Fixed(s) => (s, Vec::new()),
             ScorerChoice::Auto => {
                 let held = spread_sample(type_rows.len(), options.auto_max_held_out);
+                // Judged as the shortlist uses it: is the true type among the shortlisted?
                 choose_scorer(
                     &type_rows,
                     &type_labels,
                     n_types,
                     options.knn_k,
+                    options.type_shortlist.max(1),
                     Some(&held),
                 )
             }
