@@ -307,9 +307,10 @@ fn without(rows: &[FeatureRow], labels: &[u32], i: usize) -> (Vec<FeatureRow>, V
     (r.collect(), l.collect())
 }
 
-/// The scorer with the best leave-one-out accuracy on this library (ties go to the earlier
-/// in [`Scorer::ALL`]), and every scorer's accuracy. With `top` > 1 a row counts as right
-/// when its type is among the `top` best (what a type shortlist needs).
+/// The scorer with the best leave-one-out accuracy on this library, and every scorer's
+/// accuracy. With `top` > 1 (a type shortlist) a row counts as right when its type is among
+/// the `top` best, and ties on that are broken by the plain (top-1) accuracy; remaining
+/// ties go to the earlier in [`Scorer::ALL`].
 pub fn choose_scorer(
     rows: &[FeatureRow],
     labels: &[u32],
@@ -318,21 +319,25 @@ pub fn choose_scorer(
     top: usize,
     held_out: Option<&[usize]>,
 ) -> (Scorer, Vec<(Scorer, f32)>) {
-    let accuracies: Vec<(Scorer, f32)> = Scorer::ALL
+    let top = top.max(1);
+    let scored: Vec<(Scorer, f32, f32)> = Scorer::ALL
         .iter()
         .map(|&s| {
-            let acc = leave_one_out_accuracy(rows, labels, n_types, k, s, top, held_out);
-            (s, acc)
+            let recall = leave_one_out_accuracy(rows, labels, n_types, k, s, top, held_out);
+            let exact = match top {
+                1 => recall,
+                _ => leave_one_out_accuracy(rows, labels, n_types, k, s, 1, held_out),
+            };
+            (s, recall, exact)
         })
         .collect();
-    let best = accuracies
-        .iter()
-        .fold(None::<(Scorer, f32)>, |best, &(s, a)| match best {
-            Some((_, b)) if b >= a => best,
-            _ => Some((s, a)),
-        })
-        .map_or(Scorer::Gaussian, |b| b.0);
-    (best, accuracies)
+    let mut best = scored[0];
+    for &c in &scored[1..] {
+        if (c.1, c.2) > (best.1, best.2) {
+            best = c;
+        }
+    }
+    (best.0, scored.iter().map(|&(s, r, _)| (s, r)).collect())
 }
 
 #[cfg(test)]

@@ -1,0 +1,219 @@
+//! The estimation pipeline end to end on the committed dataset (CPU backend, so it runs
+//! anywhere): the cross-validated figures the issue asks for stay where they were measured,
+//! and an input on another skeleton (other joint names, metres, no finger joints) is
+//! estimated exactly as the same motion on the library's own skeleton.
+use fmgpu::cpu::CpuBackend;
+use fmgpu::dataset::{generate_take, DatasetConfig, GestureType, TakeSpec};
+use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
+use fmgpu::eval::{cross_validate, CvMode, EvalOptions};
+use fmgpu::library::build::{build_library, BuildOptions, LabelSource};
+use fmgpu::library::Library;
+use fmgpu::mocap::{detect_hands, scale_lengths, Bvh, HandSide, Motion, Skeleton};
+use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions};
+use fmgpu::motion::Phase;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+fn mini() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets_mini")
+}
+
+/// The 64 committed gesture clips as one library (built once for all tests).
+fn library() -> &'static Library {
+    static LIB: OnceLock<Library> = OnceLock::new();
+    LIB.get_or_init(|| {
+        let dir = mini().join("gestures");
+        let mut inputs: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .expect("datasets_mini/gestures")
+            .map(|e| e.expect("entry").path())
+            .collect();
+        inputs.sort();
+        let labels = LabelSource::from_csv(&mini().join("labels.csv")).expect("labels.csv");
+        let (lib, report) = build_library(
+            &CpuBackend::new(),
+            &inputs,
+            &labels,
+            &BuildOptions::default(),
+            &|_, _| {},
+        )
+        .expect("build");
+        assert!(report.failed.is_empty(), "{:?}", report.failed);
+        lib
+    })
+}
+
+#[test]
+fn library_of_the_mini_dataset_has_the_papers_segment_counts() {
+    let lib = library();
+    let right: Vec<_> = lib
+        .segments
+        .iter()
+        .filter(|s| s.side == HandSide::Right)
+        .collect();
+    // 64 right-hand gestures: 59 cut in 3 segments, 5 (an extra stroke) in 4, as in the
+    // paper's data: 197 segments.
+    assert_eq!(right.len(), 197);
+    assert_eq!(lib.labels.len(), 8);
+    assert_eq!(lib.sources.len(), 64);
+    let active = right.iter().filter(|s| s.phase == Phase::Active).count();
+    assert_eq!(active, 59 + 2 * 5);
+}
+
+#[test]
+fn cross_validation_figures_hold() {
+    let report = cross_validate(
+        &CpuBackend::new(),
+        library(),
+        &EvalOptions {
+            cv: CvMode::Segment,
+            oracle: false,
+            ..EvalOptions::default()
+        },
+    )
+    .expect("eval");
+    let get = |name: &str| {
+        report
+            .methods
+            .iter()
+            .find(|m| m.method == name)
+            .unwrap_or_else(|| panic!("no {name} row"))
+    };
+    let ours = get("mousas/auto");
+    let phase = ours.phase_accuracy.expect("phase");
+    let gesture = ours.type_accuracy.expect("type");
+    let fingers = ours.finger_error_deg.expect("fingers");
+    // The issue's bars, measured with the defaults (see the closing note for the figures).
+    assert!(phase >= 0.98, "phase accuracy {phase}");
+    assert!(gesture >= 0.90, "type accuracy {gesture}");
+    let mean_pose = get("mean-pose").finger_error_deg.expect("mean pose");
+    let joerg = get("joerg2012").finger_error_deg.expect("joerg");
+    assert!(fingers < mean_pose, "{fingers} vs mean pose {mean_pose}");
+    assert!(fingers < joerg, "{fingers} vs joerg2012 {joerg}");
+    // Every held-out segment is accounted for, on both hands.
+    assert_eq!(ours.segments, library().len());
+    // Eq. 1 as printed (OR) is biased towards active and loses to the summed rule.
+    let choice = |n: &str| {
+        report
+            .phase_choices
+            .iter()
+            .find(|c| c.0 == n)
+            .map(|c| c.1)
+            .expect("phase choice")
+    };
+    assert!(choice("or") < choice("sum"), "{:?}", report.phase_choices);
+}
+
+/// `bvh` with its finger joints removed (a body-only capture, as fmgpu's inputs are).
+fn without_fingers(bvh: &Bvh) -> Bvh {
+    let is_finger = |name: &str| {
+        ["Thumb", "Index", "Middle", "Ring", "Pinky"]
+            .iter()
+            .any(|f| name.contains(f))
+    };
+    let keep: Vec<usize> = (0..bvh.skeleton.joints.len())
+        .filter(|&j| !is_finger(&bvh.skeleton.joints[j].name))
+        .collect();
+    let mut joints = Vec::new();
+    let mut columns = Vec::new();
+    for &j in &keep {
+        let mut joint = bvh.skeleton.joints[j].clone();
+        joint.parent = joint
+            .parent
+            .map(|p| keep.iter().position(|&k| k == p).expect("parent kept"));
+        columns.extend(joint.first_channel..joint.first_channel + joint.channels.len());
+        joint.first_channel = columns.len() - joint.channels.len();
+        if bvh.skeleton.joints[j].name.ends_with("Hand") {
+            joint.end_site = Some(glam::Vec3::new(0.0, -8.0, 0.0));
+        }
+        joints.push(joint);
+    }
+    let m = &bvh.motion;
+    let values = (0..m.num_frames)
+        .flat_map(|f| columns.iter().map(move |&c| m.frame(f)[c]))
+        .collect();
+    Bvh {
+        skeleton: Skeleton { joints },
+        motion: Motion {
+            frame_time: m.frame_time,
+            num_frames: m.num_frames,
+            channels_per_frame: columns.len(),
+            values,
+        },
+    }
+}
+
+#[test]
+fn an_input_on_another_skeleton_is_estimated_like_the_original() {
+    // A take the library has not seen (another seed), on the library's skeleton...
+    let config = DatasetConfig {
+        seed: 99,
+        ..DatasetConfig::default()
+    };
+    let spec = TakeSpec::Gesture {
+        gesture: GestureType::ALL[4],
+        rep: 0,
+        variant: 0,
+        extra_stroke: false,
+    };
+    let original = generate_take(&config, "input.bvh", &spec)
+        .expect("take")
+        .bvh;
+    // ...and the same motion as a Mixamo-named, metre-scaled, body-only capture.
+    let mut other = without_fingers(&original);
+    for j in &mut other.skeleton.joints {
+        j.name = format!("mixamorig:{}", j.name);
+    }
+    scale_lengths(&mut other, 0.01);
+
+    let backend = CpuBackend::new();
+    let lib = library();
+    let estimator = Estimator::new(
+        &backend,
+        lib,
+        HandSide::Right,
+        EstimateOptions {
+            method: Method::Mousas,
+            ..EstimateOptions::default()
+        },
+    )
+    .expect("estimator");
+    let run = |bvh: &Bvh| {
+        let hands = detect_hands(&bvh.skeleton).expect("hands");
+        let map = hands.get(HandSide::Right).expect("right hand");
+        let take = analyze_hand(bvh, map, &AnalysisOptions::default()).expect("analysis");
+        let features = take_features(&backend, &[&take])
+            .expect("features")
+            .remove(0);
+        estimator.estimate(&take, &features).expect("estimate")
+    };
+    let a = run(&original);
+    let b = run(&other);
+    assert!(a.len() >= 3, "{} segments", a.len());
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!((x.start, x.end), (y.start, y.end));
+        let (dx, dy) = (
+            x.decision.as_ref().expect("d"),
+            y.decision.as_ref().expect("d"),
+        );
+        assert_eq!(dx.phase.phase, dy.phase.phase);
+        assert_eq!(dx.shortlist, dy.shortlist);
+        let rx: Vec<u32> = x.retrieved.iter().map(|r| r.segment).collect();
+        let ry: Vec<u32> = y.retrieved.iter().map(|r| r.segment).collect();
+        assert_eq!(rx, ry);
+        for (p, q) in x.retrieved.iter().zip(&y.retrieved) {
+            assert!((p.distance - q.distance).abs() <= 1e-4 * p.distance.max(1e-3));
+        }
+    }
+    // The stroke is found and typed as the gesture it is.
+    let stroke = a
+        .iter()
+        .find(|e| {
+            e.decision
+                .as_ref()
+                .is_some_and(|d| d.phase.phase == Phase::Active)
+        })
+        .expect("an active segment");
+    let label = lib.label_of(stroke.retrieved[0].segment as usize);
+    assert_eq!(label, Some(GestureType::ALL[4].name()));
+}
