@@ -4,7 +4,7 @@
 # method and its baselines. Installs what a fresh Debian/Ubuntu machine lacks.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/ensure-vulkan.sh
+source scripts/setup.sh
 
 cargo build --release --quiet
 fmgpu=target/release/fmgpu

@@ -4,7 +4,7 @@
 # and fail when none is found, unless FMGPU_SKIP_GPU_TESTS=1 says to skip them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/ensure-vulkan.sh
+source scripts/setup.sh
 
 cargo fmt --all -- --check
 cargo clippy --release --all-targets -- -D warnings

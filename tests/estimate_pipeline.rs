@@ -150,7 +150,7 @@ fn an_input_on_another_skeleton_is_estimated_like_the_original() {
         ..DatasetConfig::default()
     };
     let spec = TakeSpec::Gesture {
-        gesture: GestureType::ALL[4],
+        gesture: GestureType::Wipe,
         rep: 0,
         variant: 0,
         extra_stroke: false,
@@ -215,5 +215,5 @@ fn an_input_on_another_skeleton_is_estimated_like_the_original() {
         })
         .expect("an active segment");
     let label = lib.label_of(stroke.retrieved[0].segment as usize);
-    assert_eq!(label, Some(GestureType::ALL[4].name()));
+    assert_eq!(label, Some(GestureType::Wipe.name()));
 }

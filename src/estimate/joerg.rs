@@ -4,6 +4,7 @@
 //! fitted once per library; consecutive choices in a take also pay a finger-pose smoothness
 //! cost at their join, minimised by dynamic programming over the take's segments.
 use crate::engine::{DtwOptions, FrameCost, Result as EngineResult, Trajectories};
+use crate::library::Library;
 use glam::{Quat, Vec3};
 use serde::Serialize;
 
@@ -73,6 +74,21 @@ pub fn empty_sets() -> EngineResult<[Trajectories; 4]> {
         Trajectories::new(3)?,
         Trajectories::new(3)?,
     ])
+}
+
+/// The four trajectory sets of library segments, in the order given.
+pub fn library_sets(library: &Library, segments: &[u32]) -> EngineResult<[Trajectories; 4]> {
+    let mut sets = empty_sets()?;
+    for &i in segments {
+        let i = i as usize;
+        push_segment(
+            &mut sets,
+            library.positions(i),
+            library.orientations(i),
+            library.segments[i].fps,
+        )?;
+    }
+    Ok(sets)
 }
 
 /// The baseline's fitted weights.

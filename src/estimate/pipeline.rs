@@ -150,16 +150,7 @@ impl<'a, B: Backend> Estimator<'a, B> {
             }
             Method::Flat => {}
             Method::Joerg2012 => {
-                let mut sets = joerg::empty_sets()?;
-                for &i in &members {
-                    let s = &library.segments[i as usize];
-                    joerg::push_segment(
-                        &mut sets,
-                        library.positions(i as usize),
-                        library.orientations(i as usize),
-                        s.fps,
-                    )?;
-                }
+                let sets = joerg::library_sets(library, &members)?;
                 estimator.joerg = Some(fit_joerg(backend, library, &members, &sets, &options)?);
                 let [a, b, c, d] = sets;
                 estimator.joerg_sets = Some([

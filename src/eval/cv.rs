@@ -337,16 +337,7 @@ impl<'a, B: Backend> SideEval<'a, B> {
         let space = RetrievalSpace::for_hand(library, &members, options.estimate.position_weight);
         let all = ResidentSet::upload(backend, library, &members, space)?;
         let queries = space.library_set(library, &members)?;
-        let mut sets = joerg::empty_sets()?;
-        for &i in &members {
-            let s = &library.segments[i as usize];
-            joerg::push_segment(
-                &mut sets,
-                library.positions(i as usize),
-                library.orientations(i as usize),
-                s.fps,
-            )?;
-        }
+        let sets = joerg::library_sets(library, &members)?;
         let mut matrices: [Vec<f32>; 4] = Default::default();
         for (kind, m) in matrices.iter_mut().enumerate() {
             *m = pairwise_matrix(backend, &sets[kind], &joerg::kind_dtw(kind))?;

@@ -1,5 +1,11 @@
-# Sourced by the scripts: makes sure a Vulkan loader and Mesa's lavapipe are installed, so
-# the compute shaders have an adapter even on a machine without a GPU.
+# Sourced by the scripts: checks for a Rust toolchain, and makes sure a Vulkan loader and
+# Mesa's lavapipe are installed, so the compute shaders have an adapter even on a machine
+# without a GPU.
+if ! command -v cargo >/dev/null; then
+  echo "fmgpu: no Rust toolchain (cargo) found; install Rust 1.87 or newer from https://rustup.rs" \
+    "(curl --proto '=https' --tlsv1.2 -sSf https://sh.rustup.rs | sh), then run this again" >&2
+  exit 1
+fi
 have_lavapipe() {
   ldconfig -p 2>/dev/null | grep -q 'libvulkan\.so\.1' &&
     ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1
