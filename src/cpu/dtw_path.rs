@@ -1,6 +1,7 @@
-//! CPU mirror of `shaders/dtw_path.wgsl`: the full accumulated-cost matrix of one pair and
-//! the backtracked warping path, with the shared tie-break (diagonal, then (i−1, j), then
-//! (i, j−1)).
+//! CPU versions of `shaders/dtw_path.wgsl`: the full accumulated-cost matrix of one pair
+//! and its backtracked warping path (the reference), and [`directions_path`], the shader's
+//! own scheme of two rolling cost rows and a 2-bit direction per cell. Both share the
+//! tie-break: diagonal, then (i−1, j), then (i, j−1).
 use crate::cpu::dtw::frame_cost_dyn;
 use crate::engine::DtwOptions;
 
@@ -66,4 +67,82 @@ pub fn backtrack(acc: &[f32], n: usize, m: usize) -> Vec<(u32, u32)> {
     }
     path.reverse();
     path
+}
+
+/// Directions as the shader stores them, 2 bits per cell and 16 cells per word.
+const DIAG: u32 = 0;
+const UP: u32 = 1;
+const LEFT: u32 = 2;
+
+/// The warping path (from (0, 0)) and raw accumulated cost of one pair, computed as the
+/// shader does: two rolling rows of costs, and per cell the direction the backtrack will
+/// leave it by, decided while filling from the same three costs [`backtrack`] compares.
+/// It needs n·m/4 bytes instead of the 4·n·m of [`cost_matrix`].
+pub fn directions_path(
+    q: &[f32],
+    r: &[f32],
+    dim: usize,
+    opts: &DtwOptions,
+) -> (Vec<(u32, u32)>, f32) {
+    let n = q.len() / dim;
+    let m = r.len() / dim;
+    if n == 0 || m == 0 {
+        return (Vec::new(), f32::INFINITY);
+    }
+    let inf = f32::INFINITY;
+    let w = opts.effective_band(n, m).unwrap_or(usize::MAX);
+    let mut rows = vec![inf; 2 * m];
+    let mut dirs = vec![0u32; (n * m).div_ceil(16)];
+    for i in 0..n {
+        let (cur, prev) = (i % 2 * m, (i + 1) % 2 * m);
+        let mut left = inf;
+        let mut diag = if i == 0 { 0.0 } else { inf };
+        for j in 0..m {
+            let up = if i > 0 { rows[prev + j] } else { inf };
+            let v = if i.abs_diff(j) <= w {
+                let c = frame_cost_dyn(
+                    &q[i * dim..(i + 1) * dim],
+                    &r[j * dim..(j + 1) * dim],
+                    opts.cost,
+                );
+                c + left.min(up).min(diag)
+            } else {
+                inf
+            };
+            let dir = if i == 0 {
+                LEFT
+            } else if j == 0 {
+                UP
+            } else if diag <= up && diag <= left {
+                DIAG
+            } else if up <= left {
+                UP
+            } else {
+                LEFT
+            };
+            rows[cur + j] = v;
+            let t = i * m + j;
+            dirs[t / 16] |= dir << (t % 16 * 2);
+            left = v;
+            diag = up;
+        }
+    }
+    let cost = rows[(n - 1) % 2 * m + m - 1];
+    let (mut i, mut j) = (n - 1, m - 1);
+    let mut path = Vec::with_capacity(n + m - 1);
+    path.push((i as u32, j as u32));
+    while i > 0 || j > 0 {
+        let t = i * m + j;
+        match dirs[t / 16] >> (t % 16 * 2) & 3 {
+            DIAG => {
+                i -= 1;
+                j -= 1;
+            }
+            UP => i -= 1,
+            _ => j -= 1,
+        }
+        path.push((i as u32, j as u32));
+    }
+    path.reverse();
+    (path, cost)
 }

@@ -711,6 +711,16 @@ impl Gpu {
         Ok(out)
     }
 
+    /// Submits without reading anything back and waits (bounded) for completion.
+    pub fn submit_and_wait(
+        &self,
+        context: &str,
+        encoder: wgpu::CommandEncoder,
+    ) -> Result<(), GpuError> {
+        let index = self.scoped(context, || self.queue.submit([encoder.finish()]))?;
+        self.wait(context, Some(index))
+    }
+
     fn wait(&self, context: &str, index: Option<wgpu::SubmissionIndex>) -> Result<(), GpuError> {
         let r = self.device.poll(wgpu::PollType::Wait {
             submission_index: index,
@@ -755,7 +765,19 @@ pub struct Dispatch<'a> {
 impl Gpu {
     /// Records one dispatch into `encoder` (inside the caller's error scope).
     pub fn record(&self, encoder: &mut wgpu::CommandEncoder, d: &Dispatch<'_>) {
-        if d.groups.0 == 0 || d.groups.1 == 0 {
+        self.record_repeated(encoder, d, 1);
+    }
+
+    /// Records the same dispatch `times` times in one pass, for kernels that advance a
+    /// resumable state by a bounded amount each time. wgpu puts a barrier between the
+    /// dispatches of a pass that write a storage buffer, so each sees the last one's writes.
+    pub fn record_repeated(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        d: &Dispatch<'_>,
+        times: u32,
+    ) {
+        if d.groups.0 == 0 || d.groups.1 == 0 || times == 0 {
             return;
         }
         let layout = d.pipeline.get_bind_group_layout(0);
@@ -776,7 +798,9 @@ impl Gpu {
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
         pass.set_pipeline(d.pipeline);
         pass.set_bind_group(0, &bind, &[]);
-        pass.dispatch_workgroups(d.groups.0, d.groups.1, 1);
+        for _ in 0..times {
+            pass.dispatch_workgroups(d.groups.0, d.groups.1, 1);
+        }
     }
 }
 
