@@ -2,10 +2,13 @@
 //! anywhere): the cross-validated figures the issue asks for stay where they were measured,
 //! and an input on another skeleton (other joint names, metres, no finger joints) is
 //! estimated exactly as the same motion on the library's own skeleton.
+mod common;
+
 use fmgpu::cpu::CpuBackend;
 use fmgpu::dataset::{generate_take, DatasetConfig, GestureType, TakeSpec};
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
 use fmgpu::eval::{cross_validate, CvMode, EvalOptions};
+use fmgpu::gpu::GpuBackend;
 use fmgpu::library::build::{build_library, BuildOptions, LabelSource};
 use fmgpu::library::Library;
 use fmgpu::mocap::{detect_hands, scale_lengths, Bvh, HandSide, Motion, Skeleton};
@@ -216,4 +219,33 @@ fn an_input_on_another_skeleton_is_estimated_like_the_original() {
         .expect("an active segment");
     let label = lib.label_of(stroke.retrieved[0].segment as usize);
     assert_eq!(label, Some(GestureType::Wipe.name()));
+}
+
+#[test]
+fn the_gpu_backend_gives_the_same_cross_validation_as_the_cpu() {
+    let Some(gpu) = common::test_gpu() else {
+        return;
+    };
+    let options = EvalOptions {
+        cv: CvMode::File,
+        oracle: false,
+        ..EvalOptions::default()
+    };
+    let on_cpu = cross_validate(&CpuBackend::new(), library(), &options).expect("cpu eval");
+    let on_gpu = cross_validate(&GpuBackend::with_gpu(gpu), library(), &options).expect("gpu eval");
+    for (c, g) in on_cpu.methods.iter().zip(&on_gpu.methods) {
+        assert_eq!(c.method, g.method);
+        assert_eq!(c.phase_accuracy, g.phase_accuracy, "{}", c.method);
+        assert_eq!(c.type_accuracy, g.type_accuracy, "{}", c.method);
+        let (a, b) = (
+            c.finger_error_deg.unwrap_or(0.0),
+            g.finger_error_deg.unwrap_or(0.0),
+        );
+        assert!(
+            (a - b).abs() <= 1e-3 * a.max(1.0),
+            "{}: {a} vs {b}",
+            c.method
+        );
+    }
+    assert_eq!(on_cpu.confusion, on_gpu.confusion);
 }
