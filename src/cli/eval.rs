@@ -63,7 +63,7 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
         .context("computing segment features")?;
     bar.finish_and_clear();
     for (path, why) in &report.failed {
-        eprintln!("skipped {}: {why}", path.display());
+        eprintln!("skipped {why}");
     }
     if library.labels.is_empty() {
         bail!("no input has a label: give --labels FILE or --label-regex RE");

@@ -50,7 +50,7 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
         .context("computing segment features")?;
     bar.finish_and_clear();
     for (path, why) in &report.failed {
-        eprintln!("skipped {}: {why}", path.display());
+        eprintln!("skipped {why}");
     }
     if args.strict && !report.failed.is_empty() {
         bail!(

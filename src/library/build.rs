@@ -267,3 +267,57 @@ pub fn assemble<B: Backend>(
     }
     Ok(library)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn temp_file(name: &str, text: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("fmgpu-labels-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn csv_labels_match_by_path_relative_path_or_name() {
+        let csv = temp_file(
+            "labels.csv",
+            "file,label\n# a comment\n\ngestures/ok_01.bvh,ok\nwipe_02.bvh , wipe\n",
+        );
+        let src = LabelSource::from_csv(&csv).unwrap();
+        let dir = csv.parent().unwrap();
+        assert_eq!(
+            src.label_for(&dir.join("gestures/ok_01.bvh")).as_deref(),
+            Some("ok")
+        );
+        assert_eq!(
+            src.label_for(Path::new("elsewhere/wipe_02.bvh")).as_deref(),
+            Some("wipe")
+        );
+        assert_eq!(src.label_for(Path::new("ok_01.bvh")), None);
+    }
+
+    #[test]
+    fn bad_csv_lines_are_reported_with_their_number() {
+        let csv = temp_file("bad.csv", "file,label\na.bvh,ok\njust-one-column\n");
+        let e = LabelSource::from_csv(&csv).unwrap_err().to_string();
+        assert!(e.contains("bad.csv") && e.contains("line 3"), "{e}");
+        let csv = temp_file("twice.csv", "a.bvh,ok\na.bvh,wipe\n");
+        let e = LabelSource::from_csv(&csv).unwrap_err().to_string();
+        assert!(e.contains("line 2") && e.contains("both"), "{e}");
+    }
+
+    #[test]
+    fn regex_labels_take_the_first_group() {
+        let src = LabelSource::from_regex(r"^([a-z_]+)_\d+\.bvh$").unwrap();
+        assert_eq!(
+            src.label_for(Path::new("x/doubt_shrug_07.bvh")).as_deref(),
+            Some("doubt_shrug")
+        );
+        assert_eq!(src.label_for(Path::new("Take 3.bvh")), None);
+        assert!(LabelSource::from_regex("no_group").is_err());
+        assert!(LabelSource::from_regex("(").is_err());
+    }
+}

@@ -433,11 +433,23 @@ impl Library {
         }
         let mut file = File::open(path).map_err(io_err)?;
         let len = file.metadata().map_err(io_err)?.len();
+        // The magic number first: a file that is not a library at all should say so, not
+        // that it is a truncated one.
         let mut header = [0u8; HEADER_LEN];
-        read_fully(&mut file, &mut header, len, "the header", path)?;
-        if header[..8] != MAGIC {
+        let mut magic = [0u8; 8];
+        if len < 8 || file.read_exact(&mut magic).is_err() || magic != MAGIC {
             return Err(LibraryError::NotALibrary { path: p() });
         }
+        header[..8].copy_from_slice(&magic);
+        if len < HEADER_LEN as u64 {
+            return Err(LibraryError::Truncated {
+                path: p(),
+                what: "the header",
+                needed: HEADER_LEN as u64,
+                len,
+            });
+        }
+        read_fully(&mut file, &mut header[8..], len, "the header", path)?;
         let u32_at = |b: &[u8], i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
         let u64_at = |b: &[u8], i: usize| {
             let mut a = [0u8; 8];

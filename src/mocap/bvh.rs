@@ -643,7 +643,7 @@ impl<'a> Parser<'a> {
         for (i, slot) in v.iter_mut().enumerate() {
             let token = self.lex.next();
             let Some(t) = token else {
-                return Err(self.unexpected(token, format!("3 numbers after OFFSET, found {i}")));
+                return Err(self.unexpected(token, format!("3 numbers after OFFSET (got {i})")));
             };
             *slot = self.number(t, "a number (OFFSET has 3)")?;
         }
