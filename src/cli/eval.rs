@@ -62,7 +62,7 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     let (library, report) = build_library(&backend, &inputs, &labels, &build, &|_, _| bar.inc(1))
         .context("computing segment features")?;
     bar.finish_and_clear();
-    for (path, why) in &report.failed {
+    for (_, why) in &report.failed {
         eprintln!("skipped {why}");
     }
     if library.labels.is_empty() {

@@ -49,7 +49,7 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
     let (library, report) = build_library(&backend, &inputs, &labels, &options, &|_, _| bar.inc(1))
         .context("computing segment features")?;
     bar.finish_and_clear();
-    for (path, why) in &report.failed {
+    for (_, why) in &report.failed {
         eprintln!("skipped {why}");
     }
     if args.strict && !report.failed.is_empty() {
