@@ -82,3 +82,20 @@ fn committed_dataset_fits_the_size_budget() {
         "datasets_mini holds {total} bytes"
     );
 }
+
+#[test]
+fn committed_clips_load_with_fmgpus_reader_and_hand_detection() {
+    let dir = committed_dir();
+    let manifest = fmgpu::dataset::Manifest::load(&dir.join("labels.json")).expect("manifest");
+    for f in &manifest.files {
+        let bvh = fmgpu::mocap::read_bvh(&dir.join(&f.file)).expect("read");
+        assert_eq!(bvh.skeleton.joints.len(), 51, "{}", f.file);
+        assert_eq!(bvh.motion.num_frames, f.frames, "{}", f.file);
+        assert!((bvh.motion.fps() - f.fps).abs() < 1e-6, "{}", f.file);
+        let hands = fmgpu::mocap::detect_hands(&bvh.skeleton).expect("hands");
+        for side in fmgpu::mocap::HandSide::ALL {
+            let map = hands.get(side).expect("both hands");
+            assert_eq!(map.finger_joints().len(), 15, "{} {side}", f.file);
+        }
+    }
+}
