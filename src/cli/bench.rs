@@ -15,11 +15,13 @@ pub struct BenchArgs {
 enum BenchCommand {
     Dtw(super::bench_dtw::DtwBenchArgs),
     Bvh(super::bench_bvh::BenchBvhArgs),
+    Estimate(super::bench_estimate::EstimateBenchArgs),
 }
 
 pub fn run(globals: &Globals, args: BenchArgs) -> anyhow::Result<()> {
     match args.command {
         BenchCommand::Dtw(a) => super::bench_dtw::run(globals, &a),
         BenchCommand::Bvh(a) => super::bench_bvh::run(&a),
+        BenchCommand::Estimate(a) => super::bench_estimate::run(globals, &a),
     }
 }

@@ -2,6 +2,7 @@
 mod bench;
 mod bench_bvh;
 mod bench_dtw;
+mod bench_estimate;
 mod common;
 mod estimate;
 mod eval;

@@ -5,7 +5,7 @@
 use super::{BuildInfo, Library};
 use crate::engine::{Backend, EngineError};
 use crate::mocap::hand::{find_hands, HandSide};
-use crate::mocap::read_bvh;
+use crate::mocap::{read_bvh, Bvh};
 use crate::motion::analysis::{analyze_hand, take_features, AnalysisOptions, HandTake};
 use rayon::prelude::*;
 use regex::Regex;
@@ -158,13 +158,23 @@ pub struct AnalysedTake {
 /// Reads and analyses one input file.
 pub fn analyse_file(path: &Path, options: &BuildOptions) -> Result<Vec<HandTake>, String> {
     let bvh = read_bvh(path).map_err(|e| e.to_string())?;
+    analyse_bvh(&bvh, path, options)
+}
+
+/// Analyses the hands of a take already in memory (a generated one, say); `name` only
+/// labels the error messages.
+pub fn analyse_bvh(
+    bvh: &Bvh,
+    name: &Path,
+    options: &BuildOptions,
+) -> Result<Vec<HandTake>, String> {
     let hands = find_hands(&bvh.skeleton, options.hand_map.as_deref())
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+        .map_err(|e| format!("{}: {e}", name.display()))?;
     hands
         .iter()
         .filter(|m| options.sides.is_empty() || options.sides.contains(&m.side()))
         .map(|m| {
-            analyze_hand(&bvh, m, &options.analysis).map_err(|e| format!("{}: {e}", path.display()))
+            analyze_hand(bvh, m, &options.analysis).map_err(|e| format!("{}: {e}", name.display()))
         })
         .collect()
 }
@@ -212,10 +222,29 @@ pub fn assemble<B: Backend>(
     options: &BuildOptions,
     report: &mut BuildReport,
 ) -> Result<Library, EngineError> {
-    let mut library = Library::new(BuildInfo {
+    let mut library = empty_library(options);
+    assemble_into(backend, &mut library, takes, report)?;
+    Ok(library)
+}
+
+/// An empty in-memory library recording `options` as its build settings, to fill with
+/// [`assemble_into`].
+pub fn empty_library(options: &BuildOptions) -> Library {
+    Library::new(BuildInfo {
         tool_version: env!("CARGO_PKG_VERSION").to_string(),
         analysis: serde_json::to_value(options.analysis).unwrap_or_default(),
-    });
+    })
+}
+
+/// Appends analysed takes to an in-memory library (features in one backend batch per
+/// call). Building in chunks this way keeps only one chunk's whole-take analyses alive
+/// next to the library, instead of every take's.
+pub fn assemble_into<B: Backend>(
+    backend: &B,
+    library: &mut Library,
+    takes: &[AnalysedTake],
+    report: &mut BuildReport,
+) -> Result<(), EngineError> {
     let with_fingers: Vec<(&AnalysedTake, &HandTake)> = takes
         .iter()
         .flat_map(|t| t.hands.iter().map(move |h| (t, h)))
@@ -234,9 +263,26 @@ pub fn assemble<B: Backend>(
             report.unlabelled.push(t.path.clone());
         }
     }
-    report.files_indexed = takes.len();
+    report.files_indexed += takes.len();
+    // `Library::intern_source` searches linearly, which is quadratic over the tens of
+    // thousands of takes of a large library; look names up in a map instead.
+    let mut sources: HashMap<String, u32> = library
+        .sources
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.clone(), i as u32))
+        .collect();
     for ((take, hand), feats) in with_fingers.iter().zip(features) {
-        let source = library.intern_source(&take.path.to_string_lossy());
+        let name = take.path.to_string_lossy();
+        let source = match sources.get(name.as_ref()) {
+            Some(&i) => i,
+            None => {
+                let i = library.sources.len() as u32;
+                library.sources.push(name.clone().into_owned());
+                sources.insert(name.into_owned(), i);
+                i
+            }
+        };
         let label = take.label.as_deref().map(|l| library.intern_label(l));
         let Some((layout, _)) = &hand.fingers else {
             continue;
@@ -265,5 +311,97 @@ pub fn assemble<B: Backend>(
                 })?;
         }
     }
-    Ok(library)
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cpu::CpuBackend;
+    use crate::dataset::{generate_take, take_list, DatasetConfig};
+
+    fn analysed_clips(n: usize) -> Vec<AnalysedTake> {
+        let config = DatasetConfig {
+            seed: 11,
+            reps: 1,
+            freeform: 0,
+            ..DatasetConfig::default()
+        };
+        take_list(&config)
+            .iter()
+            .take(n)
+            .map(|(file, spec)| {
+                let take = generate_take(&config, file, spec).expect("generated clip");
+                let path = PathBuf::from(file);
+                let hands =
+                    analyse_bvh(&take.bvh, &path, &BuildOptions::default()).expect("analysed");
+                AnalysedTake {
+                    path,
+                    label: Some(take.labels.label),
+                    hands,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn assembling_in_chunks_gives_the_library_assembled_at_once() {
+        let takes = analysed_clips(5);
+        let cpu = CpuBackend::new();
+        let options = BuildOptions::default();
+        let mut report = BuildReport::default();
+        let whole = assemble(&cpu, &takes, &options, &mut report).expect("assembled");
+        assert_eq!(report.files_indexed, 5);
+
+        let mut chunked = empty_library(&options);
+        let mut chunked_report = BuildReport::default();
+        for part in [&takes[..2], &takes[2..3], &takes[3..]] {
+            assemble_into(&cpu, &mut chunked, part, &mut chunked_report).expect("assembled");
+        }
+        assert_eq!(chunked_report.files_indexed, 5);
+        let expected_segments: usize = takes
+            .iter()
+            .flat_map(|t| &t.hands)
+            .map(|h| h.segments.len())
+            .sum();
+        assert_eq!(whole.len(), expected_segments);
+        assert_eq!(chunked.segments, whole.segments);
+        assert_eq!(chunked.sources, whole.sources);
+        assert_eq!(chunked.sources.len(), 5);
+        assert_eq!(chunked.labels, whole.labels);
+        assert_eq!(chunked.layouts, whole.layouts);
+        assert_eq!(chunked.build, whole.build);
+        for i in 0..whole.len() {
+            assert_eq!(
+                chunked.orientations(i),
+                whole.orientations(i),
+                "segment {i}"
+            );
+            assert_eq!(chunked.positions(i), whole.positions(i), "segment {i}");
+            assert_eq!(
+                chunked.fingers(i).expect("in memory"),
+                whole.fingers(i).expect("in memory"),
+                "segment {i}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_repeated_source_name_is_interned_once() {
+        let takes = analysed_clips(2);
+        let cpu = CpuBackend::new();
+        let mut library = empty_library(&BuildOptions::default());
+        let mut report = BuildReport::default();
+        assemble_into(&cpu, &mut library, &takes[..1], &mut report).expect("assembled");
+        let first = library.len();
+        assemble_into(&cpu, &mut library, &takes, &mut report).expect("assembled");
+        assert_eq!(library.sources.len(), 2);
+        // The first take's segments, added twice, point at one source; the second's at
+        // the next.
+        assert!(first > 0 && library.len() > 2 * first);
+        assert!(library.segments[..2 * first].iter().all(|s| s.source == 0));
+        assert!(library.segments[2 * first..].iter().all(|s| s.source == 1));
+        assert_eq!(library.sources[0], "gestures/attention_01.bvh");
+        assert_eq!(report.files_indexed, 3);
+    }
 }
