@@ -188,6 +188,9 @@ pub struct ModelOptions {
     /// `auto` leaves out at most this many segments when it compares scorers, so the
     /// choice stays cheap on large libraries (spread evenly over the library).
     pub auto_max_held_out: usize,
+    /// ... and fits each candidate on at most this many segments (spread evenly), so the
+    /// choice costs the same on a library of any size.
+    pub auto_max_rows: usize,
 }
 
 impl Default for ModelOptions {
@@ -199,6 +202,7 @@ impl Default for ModelOptions {
             passive_context: PassiveContext::Take,
             knn_k: 5,
             auto_max_held_out: 600,
+            auto_max_rows: 3000,
         }
     }
 }
@@ -507,15 +511,11 @@ impl Model {
         }
         let (phase_choice, phase_accuracy) = match options.phase {
             PhaseChoice::Auto => {
-                let held = spread_sample(phase_rows.len(), options.auto_max_held_out);
+                let (rows, ph) = sample_rows(&phase_rows, &phases, options.auto_max_rows);
+                let held = spread_sample(rows.len(), options.auto_max_held_out);
                 let acc: Vec<(PhaseChoice, f32)> = PhaseChoice::all()
                     .into_iter()
-                    .map(|c| {
-                        (
-                            c,
-                            phase_loo_accuracy(&phase_rows, &phases, c, options.knn_k, &held),
-                        )
-                    })
+                    .map(|c| (c, phase_loo_accuracy(&rows, &ph, c, options.knn_k, &held)))
                     .collect();
                 (best_of(&acc), acc)
             }
@@ -541,11 +541,12 @@ impl Model {
         let (scorer, scorer_accuracy) = match options.scorer {
             ScorerChoice::Fixed(s) => (s, Vec::new()),
             ScorerChoice::Auto => {
-                let held = spread_sample(type_rows.len(), options.auto_max_held_out);
+                let (rows, labels) = sample_rows(&type_rows, &type_labels, options.auto_max_rows);
+                let held = spread_sample(rows.len(), options.auto_max_held_out);
                 // Judged as the shortlist uses it: is the true type among the shortlisted?
                 choose_scorer(
-                    &type_rows,
-                    &type_labels,
+                    &rows,
+                    &labels,
                     n_types,
                     options.knn_k,
                     options.type_shortlist.max(1),
@@ -643,6 +644,18 @@ fn best_of<T: Copy>(accuracies: &[(T, f32)]) -> T {
         }
     }
     best.0
+}
+
+/// At most `max` rows (with their classes) spread evenly over `rows`.
+fn sample_rows<T: Copy>(
+    rows: &[FeatureRow],
+    classes: &[T],
+    max: usize,
+) -> (Vec<FeatureRow>, Vec<T>) {
+    spread_sample(rows.len(), max)
+        .into_iter()
+        .map(|i| (rows[i], classes[i]))
+        .unzip()
 }
 
 /// At most `max` indices spread evenly over `0..n` (all of them when n ≤ max).

@@ -404,11 +404,6 @@ mod tests {
         assert_eq!(library.sources[0], "gestures/attention_01.bvh");
         assert_eq!(report.files_indexed, 3);
     }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
 
     fn temp_file(name: &str, text: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("fmgpu-labels-{}", std::process::id()));
