@@ -97,9 +97,10 @@ pub fn progress_bar(total: usize, what: &str) -> ProgressBar {
 /// The paper's method's settings, shared by `estimate` and `eval`.
 #[derive(Args, Debug, Clone)]
 pub struct MethodArgs {
-    /// Phase decision: auto (best leave-one-out on the library), sum, or, and (Eq. 1 over
-    /// distance and orientation), or printed, gaussian, pooled, knn (all six features).
-    #[arg(long, default_value = "auto", value_parser = parse_phase)]
+    /// Phase decision: knn, printed, gaussian, pooled (all six features), sum, or, and
+    /// (Eq. 1 over distance and orientation), or auto (best leave-one-out on the library).
+    /// knn is the default because it carries best to free-form inputs (see README).
+    #[arg(long, default_value = "knn", value_parser = parse_phase)]
     pub phase: PhaseChoice,
     /// Gesture-type scorer: auto (best leave-one-out on the library), printed (Eq. 9),
     /// gaussian, pooled or knn.

@@ -4,10 +4,13 @@ use super::common::{collect_inputs, progress_bar, HandArg, LabelArgs, MethodArgs
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
+use fmgpu::dataset::labels::Manifest;
 use fmgpu::engine::Backend;
+use fmgpu::estimate::model::PhaseChoice;
+use fmgpu::eval::cross_set::{cross_set, CrossSetRow, TestTake};
 use fmgpu::eval::{cross_validate, CvMode, EvalOptions, EvalReport};
-use fmgpu::library::build::{build_library, BuildOptions};
-use std::path::PathBuf;
+use fmgpu::library::build::{analyse_file, build_library, BuildOptions};
+use std::path::{Path, PathBuf};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 enum CvArg {
@@ -20,7 +23,7 @@ enum CvArg {
 #[derive(Args)]
 #[command(
     about = "Cross-validate phase, gesture type and finger-pose error on labelled captures",
-    after_help = "Examples:\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv --cv file --json\n  fmgpu eval takes/ --label-regex '^([a-z]+)_' --hand right --blend 3"
+    after_help = "Examples:\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv --test datasets_mini/freeform --truth datasets_mini/labels.json\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv --cv file --json\n  fmgpu eval takes/ --label-regex '^([a-z]+)_' --hand right --blend 3"
 )]
 pub struct EvalArgs {
     /// BVH files or folders (searched recursively for *.bvh), with finger motion.
@@ -41,6 +44,13 @@ pub struct EvalArgs {
     /// Joint mapping (JSON or TOML) instead of detection by joint names.
     #[arg(long, value_name = "FILE")]
     hand_map: Option<PathBuf>,
+    /// Also estimate these takes (files or folders) against the whole labelled set and
+    /// score them against --truth (trained on one set, tested on another: the paper's Fig. 6).
+    #[arg(long, num_args = 1.., value_name = "INPUTS", requires = "truth")]
+    test: Vec<PathBuf>,
+    /// The labels manifest (labels.json) with the ground-truth segments of the --test takes.
+    #[arg(long, value_name = "labels.json")]
+    truth: Option<PathBuf>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -83,17 +93,82 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     options.estimate.model = args.method_args.model_options();
     let t0 = std::time::Instant::now();
     let result = cross_validate(&backend, &library, &options)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    let cross = match &args.truth {
+        Some(truth) => Some(cross_set_report(
+            &backend, &library, &args.test, truth, &options,
+        )?),
+        None => None,
+    };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&result)?);
+        let out = serde_json::json!({ "cross_validation": result, "cross_set": cross });
+        println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
     }
-    print_report(
-        &result,
-        &options,
-        backend.name(),
-        t0.elapsed().as_secs_f64(),
-    );
+    print_report(&result, &options, backend.name(), seconds);
+    if let Some(rows) = cross {
+        let tests: Vec<String> = args.test.iter().map(|p| p.display().to_string()).collect();
+        println!(
+            "\n  other set ({}), estimated against the whole labelled set:",
+            tests.join(", ")
+        );
+        println!("    {:<9} {:>9} {:>9}", "phase by", "phase", "type");
+        for r in rows {
+            println!(
+                "    {:<9} {:>9} {:>9}   ({} segments, {} active in both)",
+                r.phase,
+                pct(Some(r.phase_agreement)),
+                pct(r.type_agreement),
+                r.segments,
+                r.active_both
+            );
+        }
+    }
     Ok(())
+}
+
+/// Estimates the --test takes under every phase choice (the default first) and scores them.
+fn cross_set_report<B: fmgpu::engine::Backend>(
+    backend: &B,
+    library: &fmgpu::library::Library,
+    inputs: &[PathBuf],
+    truth: &Path,
+    options: &EvalOptions,
+) -> anyhow::Result<Vec<CrossSetRow>> {
+    let manifest = Manifest::load(truth).with_context(|| format!("reading {}", truth.display()))?;
+    let files = collect_inputs(inputs)?;
+    let dir = truth.parent().unwrap_or(Path::new(""));
+    let build = BuildOptions {
+        sides: options.sides.clone(),
+        ..Default::default()
+    };
+    let mut takes = Vec::new();
+    for path in &files {
+        let rel = path.strip_prefix(dir).unwrap_or(path);
+        let rel = rel.to_string_lossy().replace('\\', "/");
+        let Some(labels) = manifest.file(&rel) else {
+            eprintln!("skipped {}: not in {}", path.display(), truth.display());
+            continue;
+        };
+        match analyse_file(path, &build) {
+            Ok(hands) => takes.push(TestTake {
+                hands,
+                truth: labels,
+            }),
+            Err(why) => eprintln!("skipped {why}"),
+        }
+    }
+    let default = options.estimate.model.phase;
+    let mut choices = vec![default];
+    choices.extend(PhaseChoice::all().into_iter().filter(|c| *c != default));
+    choices.push(PhaseChoice::Auto);
+    Ok(cross_set(
+        backend,
+        library,
+        &takes,
+        &options.estimate,
+        &choices,
+    )?)
 }
 
 fn pct(x: Option<f32>) -> String {

@@ -196,7 +196,7 @@ pub struct ModelOptions {
 impl Default for ModelOptions {
     fn default() -> Self {
         ModelOptions {
-            phase: PhaseChoice::Auto,
+            phase: PhaseChoice::Features(Scorer::Knn),
             scorer: ScorerChoice::Auto,
             type_shortlist: 2,
             passive_context: PassiveContext::Take,

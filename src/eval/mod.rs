@@ -1,5 +1,6 @@
 //! Evaluation: leave-one-out cross-validation of the method and its baselines on a
 //! labelled library.
+pub mod cross_set;
 pub mod cv;
 pub mod segmentation;
 
