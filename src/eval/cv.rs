@@ -132,6 +132,9 @@ pub struct EvalReport {
     /// Every held-out segment (with `EvalOptions::details`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub segment_info: Vec<SegmentInfo>,
+    /// The agreement on another set of takes, per phase choice (see `eval::cross_set`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cross_set: Option<Vec<crate::eval::cross_set::CrossSetRow>>,
 }
 
 #[derive(Debug, thiserror::Error)]
