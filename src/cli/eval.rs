@@ -92,21 +92,18 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     options.estimate.position_weight = args.method_args.position_weight;
     options.estimate.model = args.method_args.model_options();
     let t0 = std::time::Instant::now();
-    let result = cross_validate(&backend, &library, &options)?;
+    let mut result = cross_validate(&backend, &library, &options)?;
     let seconds = t0.elapsed().as_secs_f64();
-    let cross = match &args.truth {
-        Some(truth) => Some(cross_set_report(
-            &backend, &library, &args.test, truth, &options,
-        )?),
-        None => None,
-    };
+    if let Some(truth) = &args.truth {
+        let rows = cross_set_report(&backend, &library, &args.test, truth, &options)?;
+        result.cross_set = Some(rows);
+    }
     if args.json {
-        let out = serde_json::json!({ "cross_validation": result, "cross_set": cross });
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        println!("{}", serde_json::to_string_pretty(&result)?);
         return Ok(());
     }
     print_report(&result, &options, backend.name(), seconds);
-    if let Some(rows) = cross {
+    if let Some(rows) = &result.cross_set {
         let tests: Vec<String> = args.test.iter().map(|p| p.display().to_string()).collect();
         println!(
             "\n  other set ({}), estimated against the whole labelled set:",
