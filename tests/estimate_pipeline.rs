@@ -249,3 +249,39 @@ fn the_gpu_backend_gives_the_same_cross_validation_as_the_cpu() {
     }
     assert_eq!(on_cpu.confusion, on_gpu.confusion);
 }
+
+#[test]
+fn trained_on_gestures_the_default_phase_carries_to_free_form_takes() {
+    use fmgpu::dataset::Manifest;
+    use fmgpu::estimate::model::PhaseChoice;
+    use fmgpu::eval::cross_set::{cross_set, TestTake};
+    use fmgpu::library::build::analyse_file;
+    let manifest = Manifest::load(&mini().join("labels.json")).expect("manifest");
+    let takes: Vec<TestTake> = ["conversation_01", "debate_01", "directions_01"]
+        .iter()
+        .map(|t| {
+            let file = format!("freeform/{t}.bvh");
+            TestTake {
+                hands: analyse_file(&mini().join(&file), &BuildOptions::default()).expect("take"),
+                truth: manifest.file(&file).expect("labels"),
+            }
+        })
+        .collect();
+    let default = EstimateOptions::default();
+    let printed = PhaseChoice::parse("or").expect("or");
+    let rows = cross_set(
+        &CpuBackend::new(),
+        library(),
+        &takes,
+        &default,
+        &[default.model.phase, printed],
+    )
+    .expect("cross-set");
+    assert_eq!(rows[0].phase, "knn");
+    assert!(rows[0].phase_agreement >= 0.85, "{rows:?}");
+    assert!(
+        rows[0].phase_agreement > rows[1].phase_agreement + 0.2,
+        "{rows:?}"
+    );
+    assert!(rows[0].type_agreement.expect("types") >= 0.9, "{rows:?}");
+}
