@@ -9,6 +9,13 @@
 // buffer it is a per-lane loop) and a broadcast from the constant cache on GPUs.
 // The bottom row of each stripe is kept in a private row buffer (or, for queries longer
 // than MAXM, in `scratch`).
+// Long pairs are resumable (RESUMABLE): each dispatch advances a tile by at most
+// `params.budget` loop steps and saves where each lane got to in `scratch`; the host
+// repeats the dispatch until every lane is done. The bound is what keeps long pairs right:
+// lavapipe ends an invocation's loops after 65535 iterations in total (llvmpipe's
+// LP_MAX_TGSI_LOOP_ITERATIONS, one counter shared by every loop of the invocation and by
+// the lanes of its SIMD group), without any error. A probe loop at the end notices when
+// that happened anyway, and the lane reports TRUNCATED instead of a cost.
 // CPU mirror: src/cpu/dtw.rs. Host side: src/gpu/dtw.rs.
 
 override WG: u32 = 8u;               // lanes per workgroup = references per block
@@ -17,14 +24,33 @@ override QUAT: bool = false;         // cost min(|a−b|², |a+b|²) instead of 
 override BANDED: bool = false;       // Sakoe–Chiba band on
 override ROW_IN_SCRATCH: bool = false;
 override QUERY_IN_STORAGE: bool = false; // queries too long for `qdata` are read from `query_data`
+override RESUMABLE: bool = false;    // lane state and rows live in `scratch` across dispatches
 
-const S: u32 = 16u;                  // reference rows per stripe
+const S: u32 = 16u;                  // reference rows per stripe (`cell` is called S times)
 const MAXD: u32 = 16u;
 const MAXM: u32 = 256u;              // longest query the private row buffer holds
 const QCAP: u32 = 4096u;             // vec4s in `qdata` (64 KiB, the WebGPU minimum)
 const NO_BAND: i32 = 0x3fffffff;
 const NONE: u32 = 0xffffffffu;       // an idle lane of a packed tile
 const TILE_HEADER: u32 = 4u;         // packed tile: query, max_len, min_len, unused, then lanes
+
+// A lane's state between dispatches (RESUMABLE): STATE_WORDS values per lane in `scratch`,
+// lane-interleaved, before the rows. twin: gpu::dtw::STATE_WORDS
+const ST_STRIPE: u32 = 0u;           // the stripe to work on
+const ST_COL: u32 = 1u;              // its next column (F_STARTED)
+const ST_FLAGS: u32 = 2u;
+const ST_DIAG: u32 = 3u;             // the previous stripe's bottom cell left of ST_COL
+const ST_ROWMIN: u32 = 4u;           // the stripe's smallest bottom cell so far
+const ST_CUR: u32 = 5u;              // the stripe's S cells in column ST_COL − 1
+const STATE_WORDS: u32 = 21u;        // ST_CUR + S
+const F_STARTED: u32 = 1u;           // stripe ST_STRIPE is part done
+const F_DONE: u32 = 2u;              // `out` holds the lane's final value
+const F_TRUNCATED: u32 = 4u;         // the driver cut a dispatch short; `out` says TRUNCATED
+
+// What `out` holds for a lane without a cost yet (costs are ≥ 0 or +inf).
+// twin: gpu::dtw::PENDING, gpu::dtw::TRUNCATED
+const PENDING: f32 = -1.0;           // more dispatches to come
+const TRUNCATED: f32 = -2.0;         // the driver ended the invocation's loops early
 
 // twin: gpu::dtw::DtwParams
 struct DtwParams {
@@ -36,11 +62,15 @@ struct DtwParams {
     band: i32,           // band half-width in frames (used when BANDED)
     use_threshold: u32,  // 1: abandon a pair once a whole stripe row exceeds its threshold
     ref_stride: u32,     // lanes of the reference layout (= WG)
-    scratch_cols: u32,   // columns per tile in `scratch` (ROW_IN_SCRATCH only)
+    scratch_cols: u32,   // columns per tile in `scratch` (ROW_IN_SCRATCH or RESUMABLE)
     inf: f32,            // +infinity (WGSL has no literal for it)
+    budget: i32,         // loop steps per lane and dispatch (RESUMABLE)
+    col_cost: i32,       // steps charged per column ...
+    stripe_cost: i32,    // ... and per stripe entered (loading its rows)
+    rows_at: u32,        // index of the first row value in `scratch`
+    probe: u32,          // trip count of the probe loop (2)
     _pad0: u32,
     _pad1: u32,
-    _pad2: u32,
 }
 
 // twin: gpu::dtw::QueryInfo
@@ -82,7 +112,11 @@ fn query_value(e: u32) -> f32 {
 }
 
 fn row_index(t: u32, j: i32, lane: u32) -> u32 {
-    return (t * params.scratch_cols + u32(j)) * WG + lane;
+    return params.rows_at + (t * params.scratch_cols + u32(j)) * WG + lane;
+}
+
+fn state_index(t: u32, field: u32, lane: u32) -> u32 {
+    return (t * STATE_WORDS + field) * WG + lane;
 }
 
 // What one lane warps against: its reference's first value and frame count, and the
@@ -94,7 +128,63 @@ struct Lane {
     min_len: u32,
 }
 
-fn pair_cost(t: u32, q: QueryInfo, ln: Lane, lane: u32) -> f32 {
+// The serial chain down one column: the cell above-left of the next one (`dg`) and the
+// cell above it (`up`).
+struct Chain {
+    dg: f32,
+    up: f32,
+}
+
+// Cell (i0 + k, j): its frame cost plus the cheapest of left, diagonal and up. Called once
+// per k with a constant k rather than from a loop over k: lavapipe unrolls such a loop
+// only for small D, and each iteration of a loop it keeps counts against its limit.
+fn cell(
+    k: u32,
+    i0: i32,
+    j: i32,
+    w_lane: i32,
+    qf: ptr<function, array<f32, MAXD>>,
+    rs: ptr<function, array<f32, 256>>,
+    cur: ptr<function, array<f32, S>>,
+    ch: ptr<function, Chain>,
+) {
+    var c = 0.0;
+    if QUAT {
+        var sm = 0.0;
+        var sp = 0.0;
+        for (var d = 0u; d < D; d++) {
+            let a = (*qf)[d];
+            let b = (*rs)[k * MAXD + d];
+            let e = a - b;
+            let f = a + b;
+            sm = fma(e, e, sm);
+            sp = fma(f, f, sp);
+        }
+        c = min(sm, sp);
+    } else {
+        for (var d = 0u; d < D; d++) {
+            let e = (*qf)[d] - (*rs)[k * MAXD + d];
+            c = fma(e, e, c);
+        }
+    }
+    let left = (*cur)[k];
+    // `up` is the only operand on the serial chain down the column: it goes last, so the
+    // chain is one min and one add per cell.
+    var v = c + min(min(left, (*ch).dg), (*ch).up);
+    if BANDED && abs(i0 + i32(k) - j) > w_lane {
+        v = params.inf;
+    }
+    (*ch).dg = left;
+    (*ch).up = v;
+    (*cur)[k] = v;
+}
+
+// Warps lane `lane` of tile `t` as far as this dispatch goes and writes `out` (and, when
+// RESUMABLE, the lane's state). A lane that is not `live` (of an overshooting workgroup,
+// redoing the last tile) writes no result, and works in the spare tile of `scratch` after
+// the real ones, so as not to race with the live lane in that tile's rows and state.
+fn warp_lane(t: u32, q: QueryInfo, ln: Lane, lane: u32, live: bool) {
+    let ts = select(params.n_tiles, t, live);
     let m = ln.m;
     let inf = params.inf;
     // DTW is symmetric, so the DP runs with the reference's frames as rows (S of them per
@@ -122,7 +212,31 @@ fn pair_cost(t: u32, q: QueryInfo, ln: Lane, lane: u32) -> f32 {
     var rs: array<f32, 256>;         // S × MAXD reference values of the stripe
     var cur: array<f32, S>;          // the stripe's cells in the current column
     var result = inf;
-    for (var s = 0u; s < ns; s++) {
+    var s = 0u;                      // the stripe
+    var j = 0;                       // its next column
+    var started = false;             // resuming stripe s at column j
+    var diag = inf;
+    var rowmin = inf;
+    var dead = false;                // abandoned
+    // No early returns: lavapipe runs whatever follows a return it cannot prove uniform
+    // under an execution mask, which cost workload (a) 10–15%.
+    var working = true;
+    if RESUMABLE {
+        let flags = bitcast<u32>(scratch[state_index(ts, ST_FLAGS, lane)]);
+        working = (flags & (F_DONE | F_TRUNCATED)) == 0u;
+        s = bitcast<u32>(scratch[state_index(ts, ST_STRIPE, lane)]);
+        started = (flags & F_STARTED) != 0u;
+        if started {
+            j = bitcast<i32>(scratch[state_index(ts, ST_COL, lane)]);
+            diag = scratch[state_index(ts, ST_DIAG, lane)];
+            rowmin = scratch[state_index(ts, ST_ROWMIN, lane)];
+        }
+    }
+    var left = params.budget;
+    loop {
+        if s >= ns || (RESUMABLE && (left <= 0 || !working)) {
+            break;
+        }
         let i0 = top + i32(s * S);
         for (var k = 0u; k < S; k++) {
             let i = i0 + i32(k);
@@ -135,7 +249,11 @@ fn pair_cost(t: u32, q: QueryInfo, ln: Lane, lane: u32) -> f32 {
             }
             // The origin D(−1, −1) = 0 enters through the virtual row just above row 0.
             cur[k] = select(inf, 0.0, i == -1);
+            if RESUMABLE && started {
+                cur[k] = scratch[state_index(ts, ST_CUR + k, lane)];
+            }
         }
+        left -= params.stripe_cost;
         var jlo = 0;
         var jhi = ni - 1;
         var prev_hi = -1;            // the previous stripe wrote row[j] for j ≤ prev_hi
@@ -149,22 +267,29 @@ fn pair_cost(t: u32, q: QueryInfo, ln: Lane, lane: u32) -> f32 {
                 prev_hi = min(ni - 1, top_max + i32(s * S) - 1 + w_blk);
             }
         }
-        var diag = inf;
-        if s > 0u && jlo > 0 {
-            if ROW_IN_SCRATCH {
-                diag = scratch[row_index(t, jlo - 1, lane)];
-            } else {
-                diag = row[jlo - 1];
+        if !started {
+            j = jlo;
+            rowmin = inf;
+            diag = inf;
+            if s > 0u && jlo > 0 {
+                if ROW_IN_SCRATCH || RESUMABLE {
+                    diag = scratch[row_index(ts, jlo - 1, lane)];
+                } else {
+                    diag = row[jlo - 1];
+                }
             }
+            // ... or through the incoming diagonal when row 0 is the stripe's first row.
+            diag = select(diag, 0.0, i0 == 0);
         }
-        // ... or through the incoming diagonal when row 0 is the stripe's first row.
-        diag = select(diag, 0.0, i0 == 0);
-        var rowmin = inf;
-        for (var j = jlo; j <= jhi; j++) {
+        started = false;
+        loop {
+            if j > jhi || (RESUMABLE && left <= 0) {
+                break;
+            }
             var up = inf;
             if j <= prev_hi {
-                if ROW_IN_SCRATCH {
-                    up = scratch[row_index(t, j, lane)];
+                if ROW_IN_SCRATCH || RESUMABLE {
+                    up = scratch[row_index(ts, j, lane)];
                 } else {
                     up = row[j];
                 }
@@ -175,59 +300,87 @@ fn pair_cost(t: u32, q: QueryInfo, ln: Lane, lane: u32) -> f32 {
             for (var d = 0u; d < D; d++) {
                 qf[d] = query_value(qb + d);
             }
-            var dg = diag;
-            for (var k = 0u; k < S; k++) {
-                var c = 0.0;
-                if QUAT {
-                    var sm = 0.0;
-                    var sp = 0.0;
-                    for (var d = 0u; d < D; d++) {
-                        let a = qf[d];
-                        let b = rs[k * MAXD + d];
-                        let e = a - b;
-                        let f = a + b;
-                        sm = fma(e, e, sm);
-                        sp = fma(f, f, sp);
-                    }
-                    c = min(sm, sp);
-                } else {
-                    for (var d = 0u; d < D; d++) {
-                        let e = qf[d] - rs[k * MAXD + d];
-                        c = fma(e, e, c);
-                    }
-                }
-                let left = cur[k];
-                // `up` is the only operand on the serial chain down the column: it goes
-                // last, so the chain is one min and one add per cell.
-                var v = c + min(min(left, dg), up);
-                if BANDED && abs(i0 + i32(k) - j) > w_lane {
-                    v = inf;
-                }
-                dg = left;
-                up = v;
-                cur[k] = v;
-            }
+            var ch = Chain(diag, up);
+            cell(0u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(1u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(2u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(3u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(4u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(5u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(6u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(7u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(8u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(9u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(10u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(11u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(12u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(13u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(14u, i0, j, w_lane, &qf, &rs, &cur, &ch);
+            cell(15u, i0, j, w_lane, &qf, &rs, &cur, &ch);
             diag = up0;
             let bottom = cur[S - 1u];
-            if ROW_IN_SCRATCH {
-                scratch[row_index(t, j, lane)] = bottom;
+            if ROW_IN_SCRATCH || RESUMABLE {
+                scratch[row_index(ts, j, lane)] = bottom;
             } else {
                 row[j] = bottom;
             }
             rowmin = min(rowmin, bottom);
+            j += 1;
+            left -= params.col_cost;
+        }
+        if j <= jhi {
+            // Out of steps inside the stripe: the next dispatch goes on from column j.
+            started = true;
+            break;
         }
         result = cur[S - 1u];
         // Costs only grow along a path, and every path crosses this stripe's last row
         // (if that row is real for this lane).
         if params.use_threshold != 0u && s + 1u < ns && i0 + i32(S) - 1 >= 0
             && rowmin > q.threshold {
-            return inf;
+            dead = true;
+            break;
         }
+        s += 1u;
     }
-    if m == 0u {
-        return inf;
+    // The probe: a loop the compiler cannot unroll, which runs its `params.probe`
+    // iterations unless the driver's loop limit was reached (then it runs one).
+    var probed = 0u;
+    for (var x = 0u; x < params.probe; x++) {
+        probed += 1u;
     }
-    return result;
+    let truncated = probed != params.probe;
+    let finished = dead || s >= ns;
+    var value = result;
+    if dead || m == 0u {
+        value = inf;
+    }
+    if truncated {
+        value = TRUNCATED;
+    } else if !finished {
+        value = PENDING;
+    }
+    if live && working {
+        if RESUMABLE {
+            var flags = 0u;
+            if truncated {
+                flags = F_TRUNCATED;
+            } else if finished {
+                flags = F_DONE;
+            } else if started {
+                flags = F_STARTED;
+                scratch[state_index(ts, ST_COL, lane)] = bitcast<f32>(j);
+                scratch[state_index(ts, ST_DIAG, lane)] = diag;
+                scratch[state_index(ts, ST_ROWMIN, lane)] = rowmin;
+                for (var k = 0u; k < S; k++) {
+                    scratch[state_index(ts, ST_CUR + k, lane)] = cur[k];
+                }
+            }
+            scratch[state_index(ts, ST_STRIPE, lane)] = bitcast<f32>(s);
+            scratch[state_index(ts, ST_FLAGS, lane)] = bitcast<f32>(flags);
+        }
+        out[t * WG + lane] = value;
+    }
 }
 
 // The lane's reference: in grid mode lane `lane` of block `t % n_blocks`; in packed mode
@@ -260,14 +413,11 @@ fn dtw_tiles(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lane: u32,
 ) {
-    // No early return: overshooting workgroups (of a 2-D grid) redo the last tile and
-    // keep the lanes fully active.
+    // Overshooting workgroups (of a 2-D grid) redo the last tile without writing (no
+    // early return: see `warp_lane`).
     let t_raw = wid.y * nwg.x + wid.x;
     let live = t_raw < params.n_tiles;
     let t = min(t_raw, params.n_tiles - 1u);
     let q = queries[tile_query(t)];
-    let c = pair_cost(t, q, tile_lane(t, lane), lane);
-    if live {
-        out[t * WG + lane] = c;
-    }
+    warp_lane(t, q, tile_lane(t, lane), lane, live);
 }

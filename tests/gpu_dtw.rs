@@ -1,13 +1,17 @@
 //! GPU DTW against the CPU mirror on seeded inputs: ragged lengths that are not multiples
 //! of the workgroup size, 1- and 2-frame trajectories, several dimensions, band and
-//! normalisation, empty sets, queries long enough for the scratch row buffer, and sets
-//! larger than one storage binding (lowered limits). Tolerance: 1e-4 relative.
+//! normalisation, empty sets, queries long enough for the scratch row buffer, sets larger
+//! than one storage binding (lowered limits), and long pairs (up to 2000 × 2000 frames,
+//! past lavapipe's loop limit, in tiles with short ones) that need the resumable kernel.
+//! Tolerance: 1e-4 relative.
 mod common;
+
+use std::sync::Arc;
 
 use common::*;
 use fmgpu::cpu::CpuBackend;
-use fmgpu::engine::{Backend, DtwOptions, FrameCost, Pairs, Trajectories};
-use fmgpu::gpu::GpuBackend;
+use fmgpu::engine::{synthetic, Backend, DtwOptions, FrameCost, Pairs, Trajectories};
+use fmgpu::gpu::{Gpu, GpuBackend, GpuOptions, LimitOverrides};
 use fmgpu::rng::Rng;
 
 const REL: f32 = 1e-4;
@@ -280,4 +284,259 @@ fn bounded_dtw_matches_cpu_where_it_must() {
         }
     }
     assert!(abandoned > 0, "nothing was abandoned");
+}
+
+/// Lengths the long-pair tests mix into tiles with short ones: 1 and 2 frames, either side
+/// of the 256 frames the private row buffer holds, and pairs past lavapipe's 65,535 loop
+/// iterations per invocation (1000 × 1000 frames are 63 stripes of 1000 columns).
+const LONG_MIX: [usize; 7] = [1, 2, 255, 256, 1000, 1200, 2000];
+
+/// `LONG_MIX` and `short` trajectories of 3..=40 frames, shuffled: quaternions, or random
+/// walks of `dim` values.
+fn long_mix(rng: &mut Rng, dim: Option<usize>, short: usize) -> Trajectories {
+    let mut lens: Vec<usize> = LONG_MIX.to_vec();
+    lens.extend((0..short).map(|_| 3 + rng.below(38)));
+    for i in (1..lens.len()).rev() {
+        lens.swap(i, rng.below(i + 1));
+    }
+    let mut t = Trajectories::new(dim.unwrap_or(4)).unwrap_or_else(|e| panic!("{e}"));
+    for len in lens {
+        match dim {
+            None => t.push_quats(&synthetic::wrist_orientations(rng, len)),
+            Some(d) => t.push(walk_set(rng, 1, d, len..=len).get(0)),
+        }
+        .unwrap_or_else(|e| panic!("{e}"));
+    }
+    t
+}
+
+/// Options for the long-pair tests: quaternion (banded and normalised too), and plain
+/// squared distances on 7 and 16 values per frame, where lavapipe did not unroll the old
+/// kernel's loop over a column's cells (it was wrong there from 241 × 241 frames on).
+fn long_cases() -> [(Option<usize>, DtwOptions); 4] {
+    [
+        (None, DtwOptions::new().cost(FrameCost::Quaternion)),
+        (
+            None,
+            DtwOptions::new()
+                .cost(FrameCost::Quaternion)
+                .band(30)
+                .normalize(true),
+        ),
+        (Some(7), DtwOptions::new()),
+        (Some(16), DtwOptions::new().band(100)),
+    ]
+}
+
+#[test]
+fn long_pairs_mixed_with_short_ones_match_cpu() {
+    let Some(gpu) = test_backend() else { return };
+    for (case, (dim, opts)) in long_cases().into_iter().enumerate() {
+        let seed = 500 + case as u64;
+        let mut rng = Rng::new(seed);
+        // Sorted by length, the 16 references fill two blocks of 8 (lavapipe's lanes), the
+        // second one short ones and 255 ... 2000 frames together.
+        let q = long_mix(&mut rng, dim, 3);
+        let r = long_mix(&mut rng, dim, 9);
+        check_all_modes(&gpu, seed, &q, &r, &opts);
+    }
+    // lavapipe unrolls as the step costs assume: nothing needed the slow rerun.
+    assert_eq!(gpu.gpu().dtw_tiles_rerun(), 0);
+}
+
+/// The median of each row of a matrix with `cols` columns: a threshold that about half
+/// of the row's pairs exceed.
+fn row_medians(m: &[f32], cols: usize) -> Vec<f32> {
+    m.chunks(cols)
+        .map(|row| {
+            let mut v = row.to_vec();
+            v.sort_by(f32::total_cmp);
+            v[v.len() / 2]
+        })
+        .collect()
+}
+
+/// Bounded DTW of every query × reference pair against `thr` per query, checked against
+/// the exact costs: a pair whose cost is under its threshold is exact, any other is exact
+/// or abandoned (+inf). Returns the number abandoned.
+fn check_bounded(
+    gpu: &GpuBackend,
+    seed: u64,
+    q: &Trajectories,
+    r: &Trajectories,
+    thr: &[f32],
+    opts: &DtwOptions,
+) -> usize {
+    let cpu = CpuBackend::new();
+    let exact = cpu
+        .dtw(q, &cpu.upload(r).unwrap(), Pairs::Matrix, opts)
+        .unwrap();
+    let nr = r.len() as u32;
+    let pairs: Vec<(u32, u32)> = (0..q.len() as u32)
+        .flat_map(|a| (0..nr).map(move |b| (a, b)))
+        .collect();
+    let g = gpu
+        .dtw_bounded(q, &gpu.upload(r).unwrap(), &pairs, thr, opts)
+        .unwrap();
+    let mut abandoned = 0;
+    for (k, &(a, b)) in pairs.iter().enumerate() {
+        let want = exact[k];
+        let (n, m) = (q.frames_of(a as usize), r.frames_of(b as usize));
+        if want <= thr[a as usize] * (1.0 - 1e-4) || g[k].is_finite() {
+            assert!(
+                close(g[k], want, REL, 0.0),
+                "seed {seed} {opts:?} pair ({a},{b}) of {n} x {m}: gpu {} cpu {want} thr {}",
+                g[k],
+                thr[a as usize]
+            );
+        } else {
+            abandoned += 1;
+        }
+    }
+    abandoned
+}
+
+#[test]
+fn bounded_dtw_on_long_pairs_matches_cpu_where_it_must() {
+    let Some(gpu) = test_backend() else { return };
+    let cpu = CpuBackend::new();
+    let seed = 600;
+    let mut rng = Rng::new(seed);
+    let q = long_mix(&mut rng, None, 2);
+    let r = long_mix(&mut rng, None, 9);
+    let opts = DtwOptions::new().cost(FrameCost::Quaternion);
+    let exact = cpu
+        .dtw(&q, &cpu.upload(&r).unwrap(), Pairs::Matrix, &opts)
+        .unwrap();
+    // About half of each row is abandoned, long pairs included.
+    let thr = row_medians(&exact, r.len());
+    let abandoned = check_bounded(&gpu, seed, &q, &r, &thr, &opts);
+    assert!(
+        abandoned > q.len() * 2,
+        "seed {seed}: only {abandoned} abandoned"
+    );
+    assert_eq!(gpu.gpu().dtw_tiles_rerun(), 0);
+}
+
+/// A context of its own on the adapter the tests use, with `steps` per dispatch (`None`:
+/// the default) and `grid` × `grid` workgroups per dispatch at most.
+fn gpu_with_steps(steps: Option<u32>, grid: Option<u32>) -> Option<GpuBackend> {
+    test_gpu()?;
+    let opts = GpuOptions {
+        dtw_steps_per_dispatch: steps,
+        limits: LimitOverrides {
+            max_compute_workgroups_per_dimension: grid,
+            ..LimitOverrides::default()
+        },
+        ..GpuOptions::from_env().unwrap()
+    };
+    Some(GpuBackend::with_gpu(Arc::new(Gpu::new(&opts).unwrap())))
+}
+
+fn assert_same_bits(seed: u64, what: &str, a: &[f32], b: &[f32]) {
+    assert_eq!(a.len(), b.len(), "seed {seed} {what}: lengths");
+    for (k, (x, y)) in a.iter().zip(b).enumerate() {
+        assert_eq!(
+            x.to_bits(),
+            y.to_bits(),
+            "seed {seed} {what} item {k}: {x} vs {y}"
+        );
+    }
+}
+
+#[test]
+fn resuming_every_few_steps_changes_no_bit() {
+    let Some(gpu) = test_backend() else { return };
+    // (steps per dispatch, grid side, query lengths). 18 steps: a stripe entry (17) and
+    // one column per dispatch; 40 and 333 stop inside and between stripes elsewhere. With
+    // a 3 × 3 grid, dispatches of 5 or 7 tiles overshoot: the extra workgroups redo the
+    // last tile in the spare scratch tile, also with queries past the private row buffer.
+    let configs = [
+        (Some(18u32), None, 1..=90),
+        (Some(40), None, 1..=90),
+        (Some(333), None, 1..=90),
+        (Some(40), Some(3u32), 1..=90),
+        (None, Some(3), 257..=300),
+    ];
+    let mut abandoned = 0;
+    for (case, (steps, grid, qlens)) in configs.into_iter().enumerate() {
+        let Some(small) = gpu_with_steps(steps, grid) else {
+            return;
+        };
+        let seed = 700 + case as u64;
+        let mut rng = Rng::new(seed);
+        let q = quat_set(&mut rng, 4, qlens);
+        // 33 references: 5 blocks of 8 on lavapipe, one query row per 3 × 3 grid.
+        let r = quat_set(&mut rng, 33, 1..=90);
+        let pairs: Vec<(u32, u32)> = (0..40)
+            .map(|_| (rng.below(q.len()) as u32, rng.below(r.len()) as u32))
+            .collect();
+        for opts in [
+            DtwOptions::new().cost(FrameCost::Quaternion),
+            DtwOptions::new()
+                .cost(FrameCost::Quaternion)
+                .band(3)
+                .normalize(true),
+        ] {
+            let (gr, sr) = (gpu.upload(&r).unwrap(), small.upload(&r).unwrap());
+            let what = format!("{steps:?} steps, grid {grid:?}, {opts:?}");
+            let full = gpu.dtw(&q, &gr, Pairs::Matrix, &opts).unwrap();
+            let resumed = small.dtw(&q, &sr, Pairs::Matrix, &opts).unwrap();
+            assert_same_bits(seed, &format!("{what} matrix"), &resumed, &full);
+            let list = |b: &GpuBackend, refs| b.dtw(&q, refs, Pairs::List(&pairs), &opts).unwrap();
+            assert_same_bits(
+                seed,
+                &format!("{what} list"),
+                &list(&small, &sr),
+                &list(&gpu, &gr),
+            );
+            assert_same_bits(
+                seed,
+                &format!("{what} all pairs"),
+                &small.dtw_all_pairs(&sr, &opts).unwrap(),
+                &gpu.dtw_all_pairs(&gr, &opts).unwrap(),
+            );
+            // Abandoning decides at the same stripe ends however the sweep is cut up.
+            let raw = gpu
+                .dtw(&q, &gr, Pairs::Matrix, &opts.normalize(false))
+                .unwrap();
+            let thr = row_medians(&raw, r.len());
+            let all: Vec<(u32, u32)> = (0..q.len() as u32)
+                .flat_map(|a| (0..r.len() as u32).map(move |b| (a, b)))
+                .collect();
+            let bounded =
+                |b: &GpuBackend, refs| b.dtw_bounded(&q, refs, &all, &thr, &opts).unwrap();
+            let (bs, bf) = (bounded(&small, &sr), bounded(&gpu, &gr));
+            assert_same_bits(seed, &format!("{what} bounded"), &bs, &bf);
+            abandoned += bf.iter().filter(|v| v.is_infinite()).count();
+        }
+        assert_eq!(small.gpu().dtw_tiles_rerun(), 0, "case {case}");
+    }
+    assert!(abandoned > 0, "nothing was abandoned");
+}
+
+#[test]
+fn loops_cut_short_by_the_driver_are_rerun_not_returned() {
+    // A budget far past lavapipe's limit: every tile runs in one dispatch, the long ones
+    // are cut short there, the probe sees it, and they are rerun with every loop counted.
+    let Some(gpu) = gpu_with_steps(Some(50_000_000), None) else {
+        return;
+    };
+    let seed = 800;
+    let mut rng = Rng::new(seed);
+    let q = long_mix(&mut rng, None, 2);
+    let r = long_mix(&mut rng, None, 9);
+    check_all_modes(
+        &gpu,
+        seed,
+        &q,
+        &r,
+        &DtwOptions::new().cost(FrameCost::Quaternion),
+    );
+    let reruns = gpu.gpu().dtw_tiles_rerun();
+    if gpu.gpu().adapter().name.to_lowercase().contains("llvmpipe") {
+        assert!(reruns > 0, "lavapipe cut nothing short?");
+    } else {
+        eprintln!("{} tiles rerun on {}", reruns, gpu.gpu().adapter().name);
+    }
 }

@@ -1,13 +1,51 @@
 //! Top-k retrieval on the GPU: exactly the exhaustive ranking (same kernel, so the same
-//! numbers), the same neighbours as the CPU, and lower bounds that agree with the CPU
-//! mirror and never exceed the DTW cost.
+//! numbers), the same neighbours as the CPU, also with long references (up to 2000
+//! frames, past lavapipe's loop limit) among short ones, and lower bounds that agree with
+//! the CPU mirror and never exceed the DTW cost.
 mod common;
 
 use common::*;
 use fmgpu::cpu::CpuBackend;
-use fmgpu::engine::{select_top_k, Backend, DtwOptions, FrameCost, Pairs};
+use fmgpu::engine::{
+    select_top_k, synthetic, Backend, DtwOptions, FrameCost, Pairs, TopK, Trajectories,
+};
 use fmgpu::gpu::GpuBackend;
 use fmgpu::rng::Rng;
+
+/// GPU top-k `g` is the exhaustive ranking of the GPU's own matrix `full` (`nr` columns)
+/// and has the CPU's neighbours `c`, in the same order unless two are within float noise.
+fn check_top_k(
+    seed: u64,
+    opts: &DtwOptions,
+    k: usize,
+    g: &TopK,
+    c: &TopK,
+    full: &[f32],
+    nr: usize,
+) {
+    assert_eq!(g.neighbors.len(), c.neighbors.len());
+    for (qi, (gn, cn)) in g.neighbors.iter().zip(&c.neighbors).enumerate() {
+        let want = select_top_k(&full[qi * nr..(qi + 1) * nr], k);
+        assert_eq!(
+            gn, &want,
+            "seed {seed} {opts:?} k {k} query {qi}: not the exhaustive answer"
+        );
+        assert_eq!(gn.len(), cn.len(), "seed {seed} k {k} query {qi}");
+        for (a, b) in gn.iter().zip(cn) {
+            assert!(
+                close(a.distance, b.distance, 1e-4, 1e-6),
+                "seed {seed} k {k}: {a:?} vs {b:?}"
+            );
+            if a.index != b.index {
+                let other = full[qi * nr + b.index as usize];
+                assert!(
+                    close(a.distance, other, 1e-4, 1e-6),
+                    "seed {seed} k {k}: {a:?} vs {b:?}"
+                );
+            }
+        }
+    }
+}
 
 fn topk_case(gpu: &GpuBackend, seed: u64, nq: usize, nr: usize) {
     let cpu = CpuBackend::new();
@@ -28,28 +66,7 @@ fn topk_case(gpu: &GpuBackend, seed: u64, nq: usize, nr: usize) {
         for k in [1usize, 7, 40] {
             let g = gpu.top_k(&q, &gr, k, &opts).unwrap();
             let c = cpu.top_k(&q, &cr, k, &opts).unwrap();
-            for qi in 0..nq {
-                let want = select_top_k(&full[qi * r.len()..(qi + 1) * r.len()], k);
-                assert_eq!(
-                    g.neighbors[qi], want,
-                    "seed {seed} {opts:?} k {k} query {qi}: not the exhaustive answer"
-                );
-                // Against the CPU: same references in the same order, unless two of them
-                // are within float noise of each other.
-                for (a, b) in g.neighbors[qi].iter().zip(&c.neighbors[qi]) {
-                    assert!(
-                        close(a.distance, b.distance, 1e-4, 1e-6),
-                        "seed {seed} k {k}: {a:?} vs {b:?}"
-                    );
-                    if a.index != b.index {
-                        let other = full[qi * r.len() + b.index as usize];
-                        assert!(
-                            close(a.distance, other, 1e-4, 1e-6),
-                            "seed {seed} k {k}: {a:?} vs {b:?}"
-                        );
-                    }
-                }
-            }
+            check_top_k(seed, &opts, k, &g, &c, &full, r.len());
             assert_eq!(g.stats.pairs, (nq * r.len()) as u64);
             if k == 1 {
                 assert!(
@@ -67,6 +84,57 @@ fn top_k_is_exact() {
     let Some(gpu) = test_backend() else { return };
     topk_case(&gpu, 1, 3, 300);
     topk_case(&gpu, 2, 1, 77);
+}
+
+/// Quaternion trajectories of the given lengths.
+fn quats_of_lengths(rng: &mut Rng, lens: &[usize]) -> Trajectories {
+    let mut t = Trajectories::new(4).unwrap_or_else(|e| panic!("{e}"));
+    for &len in lens {
+        t.push_quats(&synthetic::wrist_orientations(rng, len))
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+    t
+}
+
+#[test]
+fn top_k_is_exact_with_long_references_among_short_ones() {
+    let Some(gpu) = test_backend() else { return };
+    let cpu = CpuBackend::new();
+    let seed = 2000;
+    let mut rng = Rng::new(seed);
+    // Long references (most twice: long pairs in the same tile) among 40 short ones; every
+    // query length meets each of them.
+    let mut lens = vec![1, 2, 255, 256, 1000, 1200, 2000, 2, 256, 1000, 1200, 2000];
+    lens.extend((0..40).map(|_| 3 + rng.below(60)));
+    let r = quats_of_lengths(&mut rng, &lens);
+    let q = quats_of_lengths(&mut rng, &[2000, 1200, 1000, 256, 255, 40, 2, 1]);
+    let (gr, cr) = (gpu.upload(&r).unwrap(), cpu.upload(&r).unwrap());
+    for opts in [
+        DtwOptions::new().cost(FrameCost::Quaternion),
+        DtwOptions::new()
+            .cost(FrameCost::Quaternion)
+            .band(40)
+            .normalize(true),
+    ] {
+        let full = gpu.dtw(&q, &gr, Pairs::Matrix, &opts).unwrap();
+        let exact = cpu.dtw(&q, &cr, Pairs::Matrix, &opts).unwrap();
+        for (k, (a, b)) in full.iter().zip(&exact).enumerate() {
+            assert!(
+                close(*a, *b, 1e-4, 1e-6),
+                "seed {seed} {opts:?} pair {k}: gpu {a} cpu {b}"
+            );
+        }
+        let mut abandoned = 0;
+        for k in [1usize, 3, 8] {
+            let g = gpu.top_k(&q, &gr, k, &opts).unwrap();
+            let c = cpu.top_k(&q, &cr, k, &opts).unwrap();
+            check_top_k(seed, &opts, k, &g, &c, &full, r.len());
+            abandoned += g.stats.abandoned;
+        }
+        // The bounded kernel's abandoning took part, not only the bounds.
+        assert!(abandoned > 0, "seed {seed} {opts:?}: nothing abandoned");
+    }
+    assert_eq!(gpu.gpu().dtw_tiles_rerun(), 0);
 }
 
 #[test]

@@ -2,6 +2,7 @@
 //! `WGPU_ADAPTER_NAME`), the device and queue, the limits the kernels chunk to, and the
 //! guarded submit / bounded readback that turns every wgpu failure into a typed [`GpuError`].
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
@@ -92,6 +93,11 @@ pub struct GpuOptions {
     /// Upper bound on any single wait for the GPU.
     pub poll_timeout: Duration,
     pub limits: LimitOverrides,
+    /// Loop steps the DTW distance kernel takes per invocation and dispatch; `None`: a
+    /// budget under lavapipe's silent limit of 65535 loop iterations per invocation.
+    /// Tests lower it to exercise the resumable path, or raise it past the limit to check
+    /// that truncated invocations are caught.
+    pub dtw_steps_per_dispatch: Option<u32>,
 }
 
 impl Default for GpuOptions {
@@ -101,6 +107,7 @@ impl Default for GpuOptions {
             adapter_name: None,
             poll_timeout: DEFAULT_POLL_TIMEOUT,
             limits: LimitOverrides::default(),
+            dtw_steps_per_dispatch: None,
         }
     }
 }
@@ -206,6 +213,9 @@ pub struct Gpu {
     adapter: AdapterSummary,
     limits: KernelLimits,
     timeout: Duration,
+    dtw_steps: Option<u32>,
+    /// DTW tiles rerun with every loop counted (see [`Gpu::dtw_tiles_rerun`]).
+    dtw_reruns: AtomicU64,
     /// Set by the device-lost callback; checked before each submit so a lost device gives
     /// a typed error instead of a hang or a panic inside wgpu.
     lost: Arc<Mutex<Option<String>>>,
@@ -387,6 +397,8 @@ impl Gpu {
             adapter: AdapterSummary::from_info(info),
             limits,
             timeout: opts.poll_timeout,
+            dtw_steps: opts.dtw_steps_per_dispatch,
+            dtw_reruns: AtomicU64::new(0),
             lost,
             uncaptured,
             modules: Mutex::new(HashMap::new()),
@@ -412,6 +424,23 @@ impl Gpu {
 
     pub fn poll_timeout(&self) -> Duration {
         self.timeout
+    }
+
+    /// [`GpuOptions::dtw_steps_per_dispatch`].
+    pub fn dtw_steps_per_dispatch(&self) -> Option<u32> {
+        self.dtw_steps
+    }
+
+    /// How many DTW tiles this context has had to rerun with every loop counted because
+    /// their first pass did not finish (the driver cut their loops short). Always 0 where
+    /// the driver unrolls as lavapipe does, or has no loop limit; the results are right
+    /// either way, only slower.
+    pub fn dtw_tiles_rerun(&self) -> u64 {
+        self.dtw_reruns.load(Ordering::Relaxed)
+    }
+
+    pub(crate) fn count_dtw_reruns(&self, tiles: u64) {
+        self.dtw_reruns.fetch_add(tiles, Ordering::Relaxed);
     }
 
     /// Fails if the device was lost or an error escaped the error scopes.

@@ -1,13 +1,15 @@
 //! Host side of `shaders/dtw.wgsl` (and the layout `dtw_bounds.wgsl` shares): the resident
 //! reference layout (length-sorted, blocks of `lanes` references stored dimension-major,
 //! split into parts that each fit one storage binding), per-call query upload, and the
-//! tile runner that chunks dispatches to the adapter's limits.
+//! tile runner that chunks dispatches to the adapter's limits and repeats the dispatches of
+//! long tiles, a bounded number of loop steps each, until every lane has its cost.
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
 
+use crate::cpu::dtw::STRIPE;
 use crate::cpu::dtw_bounds::{envelopes, ENVELOPE_BLOCK};
 use crate::engine::{DtwOptions, EngineError, FrameCost, ReferenceSet, Trajectories};
 use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource};
@@ -21,7 +23,8 @@ pub(crate) const DTW_SHADER: ShaderSource = ShaderSource {
 /// longer ones use the scratch-buffer variant.
 pub(crate) const SHADER_MAXM: u32 = 256;
 
-/// twin: `DtwParams` in shaders/dtw.wgsl (also the bounds kernel's `BoundParams`).
+/// twin: `DtwParams` in shaders/dtw.wgsl (also the bounds kernel's `BoundParams`, which
+/// reads the fields up to `inf`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 pub(crate) struct DtwParams {
@@ -34,7 +37,12 @@ pub(crate) struct DtwParams {
     pub ref_stride: u32,
     pub scratch_cols: u32,
     pub inf: f32,
-    pub _pad: [u32; 3],
+    pub budget: i32,
+    pub col_cost: i32,
+    pub stripe_cost: i32,
+    pub rows_at: u32,
+    pub probe: u32,
+    pub _pad: [u32; 2],
 }
 
 /// twin: `QueryInfo` in shaders/dtw.wgsl and dtw_bounds.wgsl.
@@ -520,8 +528,184 @@ pub(crate) enum TileKernel {
     Bounds,
 }
 
+/// Loop iterations one invocation of the DTW kernel may run per dispatch, over all its
+/// loops. lavapipe silently ends an invocation's loops after 65535 iterations in total
+/// (llvmpipe's `LP_MAX_TGSI_LOOP_ITERATIONS`, one counter shared by every loop and by the
+/// lanes of a SIMD group): the single-dispatch kernel this replaced returned wrong costs
+/// from about 1023 × 1023 frames on with up to 6 values per frame, and from 241 × 241 on
+/// with 7 to 16 (there lavapipe kept its loop over a column's 16 cells a loop), and for
+/// any short pair in a tile with such a reference. A quarter of the limit is left for the
+/// loops the step count leaves out (state, probe, exits). A real GPU has no such limit;
+/// the budget still lets every pair up to 876 × 876 frames finish in one dispatch.
+pub(crate) const LOOP_BUDGET: u32 = 49_152;
+
+/// Dispatches recorded per submit, so one wait never covers an unbounded amount of work.
+const DISPATCHES_PER_SUBMIT: u64 = 1024;
+
+/// Values per lane of the kernel's resumable state in `scratch` (`STATE_WORDS`).
+const STATE_WORDS: u32 = 5 + STRIPE as u32;
+
+/// `out` of a lane that has more dispatches to come (`PENDING` in dtw.wgsl).
+const PENDING: f32 = -1.0;
+/// `out` of a lane whose loops the driver ended early (`TRUNCATED` in dtw.wgsl).
+const TRUNCATED: f32 = -2.0;
+
+/// Trip count of the shader's probe loop: any count above 1 tells a cut-short loop.
+const PROBE_TRIPS: u32 = 2;
+
+/// What the kernel charges its step budget, in loop iterations of the driver's count.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct StepCosts {
+    /// Per column of a stripe.
+    col: u32,
+    /// Per stripe entered (its rows loaded, and on resuming its cells restored).
+    stripe: u32,
+}
+
+impl StepCosts {
+    /// lavapipe (Mesa 22.3) unrolls the loops over frame values and the shader spells out
+    /// a column's 16 cells, so a column is one iteration; a stripe is counted as if the
+    /// loop that loads its rows were kept (as lavapipe keeps it for 7 or more values).
+    const UNROLLED: StepCosts = StepCosts {
+        col: 1,
+        stripe: STRIPE as u32 + 1,
+    };
+
+    /// Every loop counted as written, for a driver that unrolls nothing: the safe costs
+    /// a tile is rerun with after its probe saw the loops cut short.
+    fn rolled(dim: usize) -> StepCosts {
+        let (d, s) = (dim as u32, STRIPE as u32);
+        StepCosts {
+            col: 1 + d + s * d,
+            stripe: 1 + s * (d + 1) + 2 * s,
+        }
+    }
+}
+
+/// How a pass runs its tiles.
+#[derive(Clone, Copy, Debug)]
+enum Pass {
+    /// One dispatch per chunk; the tiles fit the budget (rows in registers when short).
+    Once,
+    /// Each chunk's dispatch repeated until every tile has spent its steps, at most
+    /// `budget` per dispatch.
+    Resume { budget: u32, costs: StepCosts },
+}
+
+/// The band half-width as the shader gets it (`DtwParams::band`).
+fn shader_band(opts: &DtwOptions) -> Option<i32> {
+    opts.band.map(|b| b.min(i32::MAX as u32 / 4) as i32)
+}
+
+/// Steps the kernel takes to warp an `n`-frame query against a tile whose references have
+/// `min_len..=max_len` frames (every lane of a tile sweeps the same stripes and columns):
+/// the shader's stripe and band arithmetic, in i64.
+fn tile_steps(n: u32, max_len: u32, min_len: u32, band: Option<i32>, costs: StepCosts) -> u64 {
+    let s = STRIPE as i64;
+    let ns = (max_len as i64 + s - 1) / s;
+    let n = n as i64;
+    let cols = match band {
+        // No band: every stripe sweeps every column.
+        None => ns * n,
+        Some(b) => {
+            let top_min = min_len as i64 - ns * s;
+            let top_max = max_len as i64 - ns * s;
+            let w = (b as i64)
+                .max((n - max_len as i64).abs())
+                .max((n - min_len as i64).abs());
+            (0..ns)
+                .map(|st| {
+                    let jlo = (top_min + st * s - w).max(0);
+                    let jhi = (n - 1).min(top_max + st * s + s - 1 + w);
+                    (jhi - jlo + 1).max(0)
+                })
+                .sum()
+        }
+    };
+    (ns * costs.stripe as i64 + cols * costs.col as i64) as u64
+}
+
+/// A tile's query length and the frame range of its references.
+#[derive(Clone, Copy, Debug)]
+struct TileShape {
+    n: u32,
+    max_len: u32,
+    min_len: u32,
+}
+
+impl TileShape {
+    fn steps(&self, band: Option<i32>, costs: StepCosts) -> u64 {
+        tile_steps(self.n, self.max_len, self.min_len, band, costs)
+    }
+}
+
+impl Tiles {
+    fn len(&self, nb: u32) -> usize {
+        match self {
+            Tiles::Grid { n_queries } => *n_queries as usize * nb as usize,
+            Tiles::Packed(t) => t.len(),
+        }
+    }
+
+    /// Tile `t` as a packed tile (grid tile t is query t / nb against block t % nb).
+    fn packed(&self, t: usize, refs: &GpuRefs, part: &RefPart) -> PackedTile {
+        match self {
+            Tiles::Grid { .. } => {
+                let nb = part.blocks.len();
+                let (q, b) = ((t / nb) as u32, (t % nb) as u32);
+                let w = refs.lanes;
+                let n = refs.len() as u32;
+                let first = part.first_block * w;
+                PackedTile {
+                    query: q,
+                    lanes: (b * w..(b + 1) * w).filter(|&s| first + s < n).collect(),
+                }
+            }
+            Tiles::Packed(list) => list[t].clone(),
+        }
+    }
+
+    fn shape(&self, t: usize, qc: &QueryChunk, refs: &GpuRefs, part: &RefPart) -> TileShape {
+        match self {
+            Tiles::Grid { .. } => {
+                let nb = part.blocks.len();
+                let blk = &part.blocks[t % nb];
+                TileShape {
+                    n: qc.infos[t / nb].len,
+                    max_len: blk.max_len,
+                    min_len: blk.min_len,
+                }
+            }
+            Tiles::Packed(list) => packed_shape(&list[t], qc, refs, part),
+        }
+    }
+}
+
+fn packed_shape(t: &PackedTile, qc: &QueryChunk, refs: &GpuRefs, part: &RefPart) -> TileShape {
+    let lens = t.lanes.iter().map(|&s| part_len(refs, part, s));
+    TileShape {
+        n: qc.infos[t.query as usize].len,
+        max_len: lens.clone().max().unwrap_or(0),
+        min_len: lens.min().unwrap_or(0),
+    }
+}
+
+/// The tiles with a lane that has no cost (costs are ≥ 0 or +∞; PENDING and TRUNCATED
+/// are negative).
+fn unfinished(vals: &[f32], w: usize) -> Vec<usize> {
+    vals.chunks_exact(w)
+        .enumerate()
+        .filter(|(_, lanes)| lanes.iter().any(|v| v.is_nan() || *v < 0.0))
+        .map(|(t, _)| t)
+        .collect()
+}
+
 /// Runs `kernel` over `tiles` of one query chunk against one part; returns `lanes` values
 /// per tile, tile after tile (grid order: query-major).
+///
+/// DTW tiles that fit the step budget run in one dispatch; longer ones in a resumable
+/// pass. Tiles whose probe saw the driver cut their loops short run once more with every
+/// loop counted; a tile that still does not finish is an error, never a wrong cost.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn run_tiles(
     gpu: &Gpu,
@@ -533,13 +717,119 @@ pub(crate) fn run_tiles(
     opts: &DtwOptions,
     use_threshold: bool,
 ) -> Result<Vec<f32>, EngineError> {
+    let run =
+        |tiles: &Tiles, pass| run_pass(gpu, kernel, refs, qc, p, tiles, opts, use_threshold, pass);
+    if kernel == TileKernel::Bounds {
+        return run(&tiles, Pass::Once);
+    }
+    let part = &refs.parts[p];
+    let w = refs.lanes as usize;
+    let nt = tiles.len(part.blocks.len() as u32);
+    let band = shader_band(opts);
+    let budget = gpu.dtw_steps_per_dispatch().unwrap_or(LOOP_BUDGET).max(1);
+    let fast = StepCosts::UNROLLED;
+    let steps: Vec<u64> = (0..nt)
+        .map(|t| tiles.shape(t, qc, refs, part).steps(band, fast))
+        .collect();
+    let mut long: Vec<usize> = (0..nt).filter(|&t| steps[t] > budget as u64).collect();
+    // Runs the listed tiles as packed tiles and puts their values in place.
+    let patch = |vals: &mut [f32], which: &[usize], pass| -> Result<(), EngineError> {
+        let list = which.iter().map(|&t| tiles.packed(t, refs, part)).collect();
+        let got = run(&Tiles::Packed(list), pass)?;
+        for (&t, v) in which.iter().zip(got.chunks_exact(w)) {
+            vals[t * w..(t + 1) * w].copy_from_slice(v);
+        }
+        Ok(())
+    };
+    let mut vals = if long.is_empty() {
+        run(&tiles, Pass::Once)?
+    } else {
+        let mut vals = vec![0.0f32; nt * w];
+        let mut is_long = vec![false; nt];
+        for &t in &long {
+            is_long[t] = true;
+        }
+        let short: Vec<usize> = (0..nt).filter(|&t| !is_long[t]).collect();
+        if !short.is_empty() {
+            patch(&mut vals, &short, Pass::Once)?;
+        }
+        // Longest first: a chunk is dispatched as often as its longest tile needs.
+        long.sort_by_key(|&t| (std::cmp::Reverse(steps[t]), t));
+        patch(
+            &mut vals,
+            &long,
+            Pass::Resume {
+                budget,
+                costs: fast,
+            },
+        )?;
+        vals
+    };
+    let redo = unfinished(&vals, w);
+    if !redo.is_empty() {
+        gpu.count_dtw_reruns(redo.len() as u64);
+        let pass = Pass::Resume {
+            budget: budget.min(LOOP_BUDGET),
+            costs: StepCosts::rolled(refs.dim),
+        };
+        patch(&mut vals, &redo, pass)?;
+        check_finished(&vals, w, |t| tiles.shape(t, qc, refs, part))?;
+    }
+    Ok(vals)
+}
+
+/// The error for values with a lane that has no cost, naming the first such tile.
+fn check_finished(
+    vals: &[f32],
+    w: usize,
+    shape: impl Fn(usize) -> TileShape,
+) -> Result<(), GpuError> {
+    let left = unfinished(vals, w);
+    let Some(&t) = left.first() else {
+        return Ok(());
+    };
+    let sh = shape(t);
+    let count = |x: f32| vals.iter().filter(|&&v| v == x).count();
+    Err(GpuError::Internal {
+        context: "running the DTW tiles".into(),
+        message: format!(
+            "{} of {} tiles did not finish, even with every loop counted ({} lanes cut \
+             short by the driver's loop limit, {} still pending; the first tile: a \
+             {}-frame query against references of {}..={} frames)",
+            left.len(),
+            vals.len() / w.max(1),
+            count(TRUNCATED),
+            count(PENDING),
+            sh.n,
+            sh.min_len,
+            sh.max_len
+        ),
+    })
+}
+
+/// One pass of `kernel` over `tiles`, chunked to the adapter's limits.
+#[allow(clippy::too_many_arguments)]
+fn run_pass(
+    gpu: &Gpu,
+    kernel: TileKernel,
+    refs: &GpuRefs,
+    qc: &QueryChunk,
+    p: usize,
+    tiles: &Tiles,
+    opts: &DtwOptions,
+    use_threshold: bool,
+    pass: Pass,
+) -> Result<Vec<f32>, EngineError> {
     let part = &refs.parts[p];
     let w = refs.lanes;
     let nb = part.blocks.len() as u32;
-    // The row buffer runs along the query.
+    let resumable = kernel == TileKernel::Dtw && matches!(pass, Pass::Resume { .. });
+    // The row buffer runs along the query; a resumable pass keeps it (and each lane's
+    // state) in `scratch` between dispatches.
     let max_query = qc.infos.iter().map(|q| q.len).max().unwrap_or(0);
-    let in_scratch = kernel == TileKernel::Dtw && max_query > SHADER_MAXM;
+    let in_scratch = kernel == TileKernel::Dtw && (resumable || max_query > SHADER_MAXM);
     let scratch_cols = if in_scratch { max_query } else { 0 };
+    let state_words = if resumable { STATE_WORDS } else { 0 };
     let pipeline = match kernel {
         TileKernel::Dtw => gpu.pipeline(
             DTW_SHADER,
@@ -551,52 +841,47 @@ pub(crate) fn run_tiles(
                 ("BANDED", opts.band.is_some() as u32 as f64),
                 ("ROW_IN_SCRATCH", in_scratch as u32 as f64),
                 ("QUERY_IN_STORAGE", qc.in_storage as u32 as f64),
+                ("RESUMABLE", resumable as u32 as f64),
             ],
         )?,
         TileKernel::Bounds => crate::gpu::dtw_bounds::pipeline(gpu, refs, opts, qc.in_storage)?,
     };
-    let n_tiles_total: u64 = match &tiles {
-        Tiles::Grid { n_queries } => *n_queries as u64 * nb as u64,
-        Tiles::Packed(t) => t.len() as u64,
-    };
+    let n_tiles_total = tiles.len(nb) as u64;
     if n_tiles_total == 0 {
         return Ok(Vec::new());
     }
-    // Tiles per dispatch: the output, tile list and scratch must each fit one binding,
-    // and the workgroups one dispatch grid.
-    let bind = gpu.limits().max_binding();
+    // Tiles per dispatch: the output, tile list and scratch must each fit one binding
+    // (with u32 element indices), and the workgroups one dispatch grid.
+    let bind = max_binding_elems(gpu);
     let tile_words = (TILE_HEADER + w as usize) as u64;
+    let scratch_per_tile = (scratch_cols + state_words) as u64 * w as u64 * 4;
     let mut per = gpu.max_groups_per_dispatch();
     per = per.min(bind / (w as u64 * 4));
     per = per.min(bind / (tile_words * 4));
     if in_scratch {
-        per = per.min(bind / (scratch_cols as u64 * w as u64 * 4));
+        // One spare tile for the overshooting workgroups of a 2-D grid.
+        per = per.min((bind / scratch_per_tile.max(1)).saturating_sub(1));
     }
     if per == 0 {
         return Err(GpuError::TooLarge {
-            what: "one DTW tile's output and row buffer".into(),
-            needed: (scratch_cols.max(1) as u64) * w as u64 * 4,
+            what: "one DTW tile's output, and its row buffer with a spare one".into(),
+            needed: (2 * scratch_per_tile).max(w as u64 * 4),
             limit_name: "max_storage_buffer_binding_size",
-            limit: bind,
+            limit: gpu.limits().max_binding(),
         }
         .into());
     }
     // Grid tiles go in whole query rows; a row too long for one dispatch becomes packed
     // tiles of the same blocks.
+    let repacked;
     let tiles = match tiles {
-        Tiles::Grid { n_queries } if (nb as u64) > per => {
-            let n = refs.len() as u32;
-            let first = part.first_block * w;
-            Tiles::Packed(
-                (0..n_queries)
-                    .flat_map(|q| {
-                        (0..nb).map(move |b| PackedTile {
-                            query: q,
-                            lanes: (b * w..(b + 1) * w).filter(|&s| first + s < n).collect(),
-                        })
-                    })
+        Tiles::Grid { .. } if (nb as u64) > per || resumable => {
+            repacked = Tiles::Packed(
+                (0..n_tiles_total as usize)
+                    .map(|t| tiles.packed(t, refs, part))
                     .collect(),
-            )
+            );
+            &repacked
         }
         t => t,
     };
@@ -604,10 +889,12 @@ pub(crate) fn run_tiles(
         TileKernel::Bounds => Some(envelope_buffers(gpu, refs, opts.cost)?),
         TileKernel::Dtw => None,
     };
+    let band = shader_band(opts);
     let mut out = Vec::with_capacity((n_tiles_total * w as u64) as usize);
     let mut done = 0u64;
     while done < n_tiles_total {
-        let (params, words): (DtwParams, Vec<u32>) = match &tiles {
+        let mut most_steps = 0u64;
+        let (params, words): (DtwParams, Vec<u32>) = match tiles {
             Tiles::Grid { .. } => {
                 let rows = (per / nb as u64).max(1);
                 let q0 = done / nb as u64;
@@ -628,13 +915,11 @@ pub(crate) fn run_tiles(
                 let chunk = &list[done as usize..(done + count) as usize];
                 let mut words = Vec::with_capacity(chunk.len() * tile_words as usize);
                 for t in chunk {
-                    let lens = t.lanes.iter().map(|&s| part_len(refs, part, s));
-                    words.extend_from_slice(&[
-                        t.query,
-                        lens.clone().max().unwrap_or(0),
-                        lens.min().unwrap_or(0),
-                        0,
-                    ]);
+                    let sh = packed_shape(t, qc, refs, part);
+                    if let Pass::Resume { costs, .. } = pass {
+                        most_steps = most_steps.max(sh.steps(band, costs));
+                    }
+                    words.extend_from_slice(&[t.query, sh.max_len, sh.min_len, 0]);
                     words.extend(t.lanes.iter().copied());
                     words.extend(std::iter::repeat_n(NONE, w as usize - t.lanes.len()));
                 }
@@ -649,15 +934,30 @@ pub(crate) fn run_tiles(
                 )
             }
         };
+        let (budget, costs, times) = match pass {
+            Pass::Once => (0, StepCosts { col: 0, stripe: 0 }, 1),
+            Pass::Resume { budget, costs } => {
+                // Each dispatch but the last spends at least `budget` steps, of which at
+                // most one stripe entry re-enters a stripe begun by the one before.
+                let budget = budget.max(costs.stripe + costs.col);
+                let progress = (budget - costs.stripe) as u64;
+                (budget, costs, most_steps.div_ceil(progress).max(1))
+            }
+        };
+        let count = params.n_tiles;
         let params = DtwParams {
-            band: opts.band.map_or(-1, |b| b.min(i32::MAX as u32 / 4) as i32),
+            band: band.unwrap_or(-1),
             use_threshold: use_threshold as u32,
             ref_stride: w,
             scratch_cols,
             inf: f32::INFINITY,
+            budget: budget.min(i32::MAX as u32) as i32,
+            col_cost: costs.col as i32,
+            stripe_cost: costs.stripe as i32,
+            rows_at: (count + 1) * state_words * w,
+            probe: PROBE_TRIPS,
             ..params
         };
-        let count = params.n_tiles;
         let groups = gpu.grid(count).ok_or_else(|| GpuError::TooLarge {
             what: format!("{count} workgroups"),
             needed: count as u64,
@@ -666,7 +966,7 @@ pub(crate) fn run_tiles(
         })?;
         let out_bytes = count as u64 * w as u64 * 4;
         let context = "running the DTW tiles";
-        let (encoder, out_buf) = gpu.scoped(context, || -> Result<_, GpuError> {
+        let (bufs, out_buf) = gpu.scoped(context, || -> Result<_, GpuError> {
             let uniform = gpu.uniform_buffer("dtw params", &params)?;
             let tile_buf = gpu.storage_buffer(
                 "tiles",
@@ -674,38 +974,50 @@ pub(crate) fn run_tiles(
                 wgpu::BufferUsages::empty(),
             )?;
             let out_buf = gpu.output_buffer("dtw out", out_bytes)?;
-            let scratch = gpu.output_buffer(
-                "dtw scratch",
-                count as u64 * scratch_cols as u64 * w as u64 * 4,
-            )?;
-            let last = match &envs {
-                Some(e) => &e[p],
-                None => &scratch,
+            // wgpu zeroes new buffers: every lane's state starts at stripe 0, not begun.
+            let scratch = if in_scratch {
+                gpu.output_buffer("dtw scratch", (count as u64 + 1) * scratch_per_tile)?
+            } else {
+                gpu.output_buffer("dtw scratch", 0)?
             };
-            let buffers = [
-                &uniform,
-                &part.data,
-                &part.block_buf,
-                &part.len_buf,
-                &qc.data,
-                &qc.table,
-                &tile_buf,
-                &out_buf,
-                last,
-                &qc.block,
-            ];
-            let mut encoder = gpu.encoder(context);
-            gpu.record(
-                &mut encoder,
-                &Dispatch {
-                    pipeline: &pipeline,
-                    buffers: &buffers,
-                    groups,
-                },
-            );
-            Ok((encoder, out_buf))
+            Ok(([uniform, tile_buf, scratch], out_buf))
         })??;
-        let bytes = gpu.submit_and_read(context, encoder, &[(&out_buf, out_bytes)])?;
+        let [uniform, tile_buf, scratch] = &bufs;
+        let last = match &envs {
+            Some(e) => &e[p],
+            None => scratch,
+        };
+        let buffers = [
+            uniform,
+            &part.data,
+            &part.block_buf,
+            &part.len_buf,
+            &qc.data,
+            &qc.table,
+            tile_buf,
+            &out_buf,
+            last,
+            &qc.block,
+        ];
+        let dispatch = Dispatch {
+            pipeline: &pipeline,
+            buffers: &buffers,
+            groups,
+        };
+        let mut left = times;
+        let bytes = loop {
+            let now = left.min(DISPATCHES_PER_SUBMIT);
+            left -= now;
+            let encoder = gpu.scoped(context, || {
+                let mut encoder = gpu.encoder(context);
+                gpu.record_repeated(&mut encoder, &dispatch, now as u32);
+                encoder
+            })?;
+            if left == 0 {
+                break gpu.submit_and_read(context, encoder, &[(&out_buf, out_bytes)])?;
+            }
+            gpu.submit_and_wait(context, encoder)?;
+        };
         let chunk = bytes.into_iter().next().unwrap_or_default();
         out.extend_from_slice(bytemuck::cast_slice::<u8, f32>(&chunk));
         done += count as u64;
@@ -896,4 +1208,175 @@ pub(crate) fn all_pairs(
         }
     }
     Ok(result)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cpu::dtw::{dtw_raw, DtwScratch};
+    use crate::engine::synthetic;
+    use crate::gpu::context::GpuOptions;
+    use crate::rng::Rng;
+
+    /// Columns of stripe `st` by their definition: every query frame within the block's
+    /// band of some row the stripe covers in some lane (of any length in the tile's range).
+    fn brute_steps(n: u32, max_len: u32, min_len: u32, band: i32, costs: StepCosts) -> u64 {
+        let s = STRIPE as i64;
+        let ns = (max_len as i64 + s - 1) / s;
+        let ni = n as i64;
+        let w = (band as i64)
+            .max((ni - max_len as i64).abs())
+            .max((ni - min_len as i64).abs());
+        let mut cols = 0u64;
+        for st in 0..ns {
+            for j in 0..ni {
+                let hit = (min_len..=max_len)
+                    .any(|m| (0..s).any(|k| (m as i64 - ns * s + st * s + k - j).abs() <= w));
+                cols += hit as u64;
+            }
+        }
+        ns as u64 * costs.stripe as u64 + cols * costs.col as u64
+    }
+
+    #[test]
+    fn tile_steps_count_the_columns_the_shader_sweeps() {
+        let c = StepCosts::UNROLLED;
+        // 75 stripes of 17 + 1200 steps: two dispatches at the default budget.
+        assert_eq!(tile_steps(1200, 1200, 1200, None, c), 75 * (17 + 1200));
+        assert_eq!(tile_steps(5, 0, 0, None, c), 0);
+        assert_eq!(tile_steps(0, 40, 3, None, c), 3 * 17);
+        let seed = 77;
+        let mut rng = Rng::new(seed);
+        for case in 0..300 {
+            let max_len = 1 + rng.below(90) as u32;
+            let min_len = 1 + rng.below(max_len as usize) as u32;
+            let n = 1 + rng.below(90) as u32;
+            let band = rng.below(12) as i32;
+            let costs = if case % 2 == 0 {
+                c
+            } else {
+                StepCosts::rolled(1 + rng.below(16))
+            };
+            assert_eq!(
+                tile_steps(n, max_len, min_len, Some(band), costs),
+                brute_steps(n, max_len, min_len, band, costs),
+                "seed {seed} case {case}: n {n}, lengths {min_len}..={max_len}, band {band}"
+            );
+        }
+    }
+
+    #[test]
+    fn unfinished_tiles_are_those_with_a_negative_or_nan_lane() {
+        let vals = [
+            0.0,
+            f32::INFINITY,
+            3.5,
+            1.0,
+            PENDING,
+            2.0,
+            0.5,
+            TRUNCATED,
+            f32::NAN,
+            7.0,
+        ];
+        assert_eq!(unfinished(&vals, 2), vec![2, 3, 4]);
+        assert!(unfinished(&vals[..4], 2).is_empty());
+    }
+
+    fn open_gpu() -> Option<Gpu> {
+        let skip = std::env::var("FMGPU_SKIP_GPU_TESTS").is_ok_and(|v| v.trim() == "1");
+        match GpuOptions::from_env().and_then(|o| Gpu::new(&o)) {
+            Ok(g) => Some(g),
+            Err(e) if skip => {
+                eprintln!("skipping GPU test (FMGPU_SKIP_GPU_TESTS=1): {e}");
+                None
+            }
+            Err(e) => panic!("no GPU adapter for the GPU tests: {e}"),
+        }
+    }
+
+    /// The probe is what turns lavapipe's silent loop limit into an error: a 1200 × 1200
+    /// pair (91,275 steps) run in one unbounded dispatch must come back TRUNCATED there,
+    /// and right everywhere else; the resumable path gets it right without a rerun.
+    #[test]
+    fn the_probe_reports_loops_the_driver_cut_short() {
+        let Some(gpu) = open_gpu() else { return };
+        let seed = 1200;
+        let mut rng = Rng::new(seed);
+        let mut set = Trajectories::new(4).unwrap_or_else(|e| panic!("{e}"));
+        for _ in 0..2 {
+            set.push_quats(&synthetic::wrist_orientations(&mut rng, 1200))
+                .unwrap_or_else(|e| panic!("{e}"));
+        }
+        let refs = upload(&gpu, &set).unwrap_or_else(|e| panic!("{e}"));
+        let qc = upload_queries(&gpu, &set, &[0], None).unwrap_or_else(|e| panic!("{e}"));
+        let qc = &qc[0];
+        let opts = DtwOptions::new().cost(FrameCost::Quaternion);
+        let want = dtw_raw(
+            set.get(0),
+            set.get(1),
+            4,
+            &opts,
+            f32::INFINITY,
+            &mut DtwScratch::default(),
+        );
+        let tiles_list = vec![PackedTile {
+            query: 0,
+            lanes: vec![refs.rank[1]],
+        }];
+        let tiles = || Tiles::Packed(tiles_list.clone());
+        let lavapipe = gpu.adapter().name.to_lowercase().contains("llvmpipe");
+        let unbounded = [
+            Pass::Once,
+            Pass::Resume {
+                budget: 1 << 30,
+                costs: StepCosts::UNROLLED,
+            },
+        ];
+        for pass in unbounded {
+            let v = run_pass(
+                &gpu,
+                TileKernel::Dtw,
+                &refs,
+                qc,
+                0,
+                &tiles(),
+                &opts,
+                false,
+                pass,
+            )
+            .unwrap_or_else(|e| panic!("{e}"));
+            if lavapipe {
+                assert_eq!(v[0], TRUNCATED, "seed {seed} {pass:?}: {v:?}");
+                // Were it left like that, the caller would get a typed error.
+                let shape = |_| packed_shape(&tiles_list[0], qc, &refs, &refs.parts[0]);
+                match check_finished(&v, v.len(), shape) {
+                    Err(GpuError::Internal { message, .. }) => assert!(
+                        message.contains("lanes cut short by the driver's loop limit")
+                            && message
+                                .contains("a 1200-frame query against references of 1200..=1200"),
+                        "{message}"
+                    ),
+                    other => panic!("not an internal error: {other:?}"),
+                }
+            } else {
+                assert!(
+                    (v[0] - want).abs() <= 1e-4 * want,
+                    "seed {seed} {pass:?}: {v:?}"
+                );
+            }
+        }
+        let v = run_tiles(&gpu, TileKernel::Dtw, &refs, qc, 0, tiles(), &opts, false)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(
+            (v[0] - want).abs() <= 1e-4 * want,
+            "seed {seed}: gpu {} cpu {want}",
+            v[0]
+        );
+        assert_eq!(
+            gpu.dtw_tiles_rerun(),
+            0,
+            "the resumable path needed a rerun"
+        );
+    }
 }
