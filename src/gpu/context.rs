@@ -791,6 +791,19 @@ pub struct Dispatch<'a> {
     pub groups: (u32, u32),
 }
 
+/// Loop iterations a kernel may run per invocation and dispatch, over all its loops.
+/// lavapipe silently ends an invocation's loops after 65535 iterations in total (llvmpipe's
+/// `LP_MAX_TGSI_LOOP_ITERATIONS`, one counter shared by every loop of the shader and by the
+/// lanes of its SIMD group), so the DTW kernels whose work grows with the pair's size are
+/// resumable and take at most this many steps per dispatch. A quarter of the limit is left
+/// for the loops a step count leaves out (state, probes, exits). A real GPU has no such
+/// limit; the budget still lets ordinary pairs finish in one dispatch.
+pub(crate) const LOOP_BUDGET: u32 = 49_152;
+
+/// Dispatches recorded per submit when one is repeated, so one wait never covers an
+/// unbounded amount of work.
+const DISPATCHES_PER_SUBMIT: u64 = 1024;
+
 impl Gpu {
     /// Records one dispatch into `encoder` (inside the caller's error scope).
     pub fn record(&self, encoder: &mut wgpu::CommandEncoder, d: &Dispatch<'_>) {
@@ -829,6 +842,32 @@ impl Gpu {
         pass.set_bind_group(0, &bind, &[]);
         for _ in 0..times {
             pass.dispatch_workgroups(d.groups.0, d.groups.1, 1);
+        }
+    }
+
+    /// Runs dispatch `d` `times` times (at least once), in submits of at most
+    /// `DISPATCHES_PER_SUBMIT` dispatches each waited for, and reads `reads` back after the
+    /// last: the driver loop of the resumable kernels.
+    pub fn run_repeated(
+        &self,
+        context: &str,
+        d: &Dispatch<'_>,
+        times: u64,
+        reads: &[(&wgpu::Buffer, u64)],
+    ) -> Result<Vec<Vec<u8>>, GpuError> {
+        let mut left = times.max(1);
+        loop {
+            let now = left.min(DISPATCHES_PER_SUBMIT);
+            left -= now;
+            let encoder = self.scoped(context, || {
+                let mut encoder = self.encoder(context);
+                self.record_repeated(&mut encoder, d, now as u32);
+                encoder
+            })?;
+            if left == 0 {
+                return self.submit_and_read(context, encoder, reads);
+            }
+            self.submit_and_wait(context, encoder)?;
         }
     }
 }

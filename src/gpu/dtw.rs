@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use crate::cpu::dtw::STRIPE;
 use crate::cpu::dtw_bounds::{envelopes, ENVELOPE_BLOCK};
 use crate::engine::{DtwOptions, EngineError, FrameCost, ReferenceSet, Trajectories};
-use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource};
+use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource, LOOP_BUDGET};
 
 pub(crate) const DTW_SHADER: ShaderSource = ShaderSource {
     name: "dtw.wgsl",
@@ -528,19 +528,10 @@ pub(crate) enum TileKernel {
     Bounds,
 }
 
-/// Loop iterations one invocation of the DTW kernel may run per dispatch, over all its
-/// loops. lavapipe silently ends an invocation's loops after 65535 iterations in total
-/// (llvmpipe's `LP_MAX_TGSI_LOOP_ITERATIONS`, one counter shared by every loop and by the
-/// lanes of a SIMD group): the single-dispatch kernel this replaced returned wrong costs
-/// from about 1023 × 1023 frames on with up to 6 values per frame, and from 241 × 241 on
-/// with 7 to 16 (there lavapipe kept its loop over a column's 16 cells a loop), and for
-/// any short pair in a tile with such a reference. A quarter of the limit is left for the
-/// loops the step count leaves out (state, probe, exits). A real GPU has no such limit;
-/// the budget still lets every pair up to 876 × 876 frames finish in one dispatch.
-pub(crate) const LOOP_BUDGET: u32 = 49_152;
-
-/// Dispatches recorded per submit, so one wait never covers an unbounded amount of work.
-const DISPATCHES_PER_SUBMIT: u64 = 1024;
+// At `LOOP_BUDGET` steps a dispatch, every pair up to 876 × 876 frames (D ≤ 6) finishes in
+// one; the single-dispatch kernel this replaced returned wrong costs on lavapipe from about
+// 1023 × 1023 frames (241 × 241 with 7 to 16 values per frame), and for short pairs in a
+// tile with such a reference.
 
 /// Values per lane of the kernel's resumable state in `scratch` (`STATE_WORDS`).
 const STATE_WORDS: u32 = 5 + STRIPE as u32;
@@ -1004,20 +995,7 @@ fn run_pass(
             buffers: &buffers,
             groups,
         };
-        let mut left = times;
-        let bytes = loop {
-            let now = left.min(DISPATCHES_PER_SUBMIT);
-            left -= now;
-            let encoder = gpu.scoped(context, || {
-                let mut encoder = gpu.encoder(context);
-                gpu.record_repeated(&mut encoder, &dispatch, now as u32);
-                encoder
-            })?;
-            if left == 0 {
-                break gpu.submit_and_read(context, encoder, &[(&out_buf, out_bytes)])?;
-            }
-            gpu.submit_and_wait(context, encoder)?;
-        };
+        let bytes = gpu.run_repeated(context, &dispatch, times, &[(&out_buf, out_bytes)])?;
         let chunk = bytes.into_iter().next().unwrap_or_default();
         out.extend_from_slice(bytemuck::cast_slice::<u8, f32>(&chunk));
         done += count as u64;

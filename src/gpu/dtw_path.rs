@@ -7,23 +7,13 @@ use std::collections::HashMap;
 use bytemuck::{Pod, Zeroable};
 
 use crate::engine::{DtwOptions, EngineError, FrameCost, Trajectories, WarpPath};
-use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource};
+use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource, LOOP_BUDGET};
 use crate::gpu::dtw::{upload_queries, GpuRefs, QueryChunk};
 
 pub(crate) const PATH_SHADER: ShaderSource = ShaderSource {
     name: "dtw_path.wgsl",
     source: include_str!("../../shaders/dtw_path.wgsl"),
 };
-
-/// Loop iterations one invocation may run per dispatch, over all its loops. lavapipe
-/// silently ends an invocation's loops after 65535 iterations in total (llvmpipe's
-/// `LP_MAX_TGSI_LOOP_ITERATIONS`, one counter shared by every loop of the shader): the
-/// single-dispatch kernel this replaced lost the end of every matrix above 255 × 255 cells
-/// and returned 2-cell paths. A quarter of the limit is left for loop exits.
-const LOOP_BUDGET: u32 = 49_152;
-
-/// Dispatches recorded per submit, so one wait never covers an unbounded amount of work.
-const DISPATCHES_PER_SUBMIT: u64 = 1024;
 
 /// Steps (cells filled or path cells followed) per invocation and dispatch. A driver that
 /// does not unroll the frame-cost loop spends `dim` more iterations per cell. A multiple of
@@ -330,24 +320,12 @@ fn run_chunk(
         buffers: &buffers,
         groups,
     };
-    let mut left = total.iters.div_ceil(budget as u64).max(1);
-    let bytes = loop {
-        let now = left.min(DISPATCHES_PER_SUBMIT);
-        left -= now;
-        let encoder = gpu.scoped(context, || {
-            let mut encoder = gpu.encoder(context);
-            gpu.record_repeated(&mut encoder, &dispatch, now as u32);
-            encoder
-        })?;
-        if left == 0 {
-            break gpu.submit_and_read(
-                context,
-                encoder,
-                &[(&path_buf, path_bytes), (&state_buf, state_bytes)],
-            )?;
-        }
-        gpu.submit_and_wait(context, encoder)?;
-    };
+    let bytes = gpu.run_repeated(
+        context,
+        &dispatch,
+        total.iters.div_ceil(budget as u64),
+        &[(&path_buf, path_bytes), (&state_buf, state_bytes)],
+    )?;
     let (paths, states): (&[[u32; 2]], &[PathState]) = match bytes.as_slice() {
         [a, b] => (bytemuck::cast_slice(a), bytemuck::cast_slice(b)),
         _ => {
