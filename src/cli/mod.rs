@@ -68,7 +68,20 @@ pub fn open_backend(choice: BackendChoice) -> anyhow::Result<AnyBackend> {
     Ok(backend)
 }
 
+/// On a machine without a desktop session (no `XDG_RUNTIME_DIR`), Mesa's device-select
+/// Vulkan layer probes Wayland and prints "error: XDG_RUNTIME_DIR is invalid" twice per
+/// instance. The layer only reorders adapters, and fmgpu picks its own, so it is turned off
+/// there unless the user set `NODEVICE_SELECT` themselves. Runs before any thread exists.
+fn quiet_headless_vulkan() {
+    let runtime_dir_ok = std::env::var_os("XDG_RUNTIME_DIR")
+        .is_some_and(|d| std::path::Path::new(&d).is_dir());
+    if !runtime_dir_ok && std::env::var_os("NODEVICE_SELECT").is_none() {
+        std::env::set_var("NODEVICE_SELECT", "1");
+    }
+}
+
 pub fn main() -> ExitCode {
+    quiet_headless_vulkan();
     let cli = Cli::parse();
     let globals = Globals {
         backend: cli.backend,
