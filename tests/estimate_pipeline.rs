@@ -285,3 +285,83 @@ fn trained_on_gestures_the_default_phase_carries_to_free_form_takes() {
     );
     assert!(rows[0].type_agreement.expect("types") >= 0.9, "{rows:?}");
 }
+
+#[test]
+fn takes_estimated_in_one_batch_match_one_by_one() {
+    use fmgpu::library::build::analyse_file;
+    // Free-form takes (passives between strokes, so contexts reach across segments) and
+    // two clips, right hand; blending 2 so every segment has several retrievals.
+    let files = [
+        "freeform/conversation_01.bvh",
+        "gestures/ok_03.bvh",
+        "freeform/debate_01.bvh",
+        "gestures/turn_05.bvh",
+    ];
+    let backend = CpuBackend::new();
+    let takes: Vec<_> = files
+        .iter()
+        .map(|f| {
+            let hands = analyse_file(&mini().join(f), &BuildOptions::default()).expect(f);
+            hands
+                .into_iter()
+                .find(|h| h.side == HandSide::Right)
+                .expect("right hand")
+        })
+        .collect();
+    let refs: Vec<_> = takes.iter().collect();
+    let features = take_features(&backend, &refs).expect("features");
+    let batch: Vec<_> = takes
+        .iter()
+        .zip(&features)
+        .map(|(t, f)| (t, &f[..]))
+        .collect();
+    for method in Method::ALL {
+        let options = EstimateOptions {
+            method,
+            blend: 2,
+            ..EstimateOptions::default()
+        };
+        let estimator =
+            Estimator::new(&backend, library(), HandSide::Right, options).expect("estimator");
+        let together = estimator.estimate_takes(&batch).expect("batch");
+        assert_eq!(together.len(), takes.len());
+        for (t, ((take, feats), got)) in batch.iter().zip(&together).enumerate() {
+            let alone = estimator.estimate(take, feats).expect("alone");
+            assert_eq!(got.len(), alone.len(), "{method:?} take {t}");
+            for (s, (a, b)) in got.iter().zip(&alone).enumerate() {
+                let at = format!("{method:?} take {t} segment {s}");
+                assert_eq!((a.start, a.end), (b.start, b.end), "{at}");
+                assert_eq!(a.decision, b.decision, "{at}");
+                assert_eq!(a.retrieved.len(), b.retrieved.len(), "{at}");
+                assert!(!a.retrieved.is_empty(), "{at}: nothing retrieved");
+                for (x, y) in a.retrieved.iter().zip(&b.retrieved) {
+                    assert_eq!((x.segment, &x.frames), (y.segment, &y.frames), "{at}");
+                    assert_eq!(x.distance.to_bits(), y.distance.to_bits(), "{at}");
+                }
+                // The finger motion covers the input segment's frames, every joint.
+                let lib = library();
+                let best = a.retrieved[0].segment as usize;
+                let layout = &lib.layouts[lib.segments[best].layout as usize];
+                let rotations = estimator.fingers(a, layout).expect("fingers");
+                assert_eq!(
+                    rotations.len(),
+                    (a.end - a.start + 1) * layout.joints.len(),
+                    "{at}"
+                );
+            }
+        }
+    }
+    // A feature list that does not belong to its take is refused, not truncated.
+    let estimator = Estimator::new(
+        &backend,
+        library(),
+        HandSide::Right,
+        EstimateOptions::default(),
+    )
+    .expect("estimator");
+    let short = &features[0][..features[0].len() - 1];
+    let err = estimator
+        .estimate_takes(&[(&takes[0], short)])
+        .expect_err("mismatch");
+    assert!(err.to_string().contains("feature rows"), "{err}");
+}

@@ -1,5 +1,5 @@
 //! `fmgpu bench estimate`: what the paper's hierarchy buys in time. Builds a large library in
-//! memory from generated gesture clips, then times `Estimator::estimate` for mousas, flat and
+//! memory from generated gesture clips, then times the estimator for mousas, flat and
 //! joerg2012 on held-out generated takes, plus library build, save and load times.
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -34,14 +34,15 @@ use super::{open_backend, Globals};
         holds --segments segments, builds it (analysis + features), saves it and loads it back; \
         the estimators use the loaded library, as `fmgpu estimate` does. Held-out clips \
         (seed + 1) are added until they hold --queries segments. For each method an \
-        estimator is fitted per hand (timed apart: fit + upload), then `Estimator::estimate` \
-        runs over every held-out hand take: one untimed warm-up pass (it also uploads the \
+        estimator is fitted per hand (timed apart: fit + upload), then the estimator runs \
+        over every held-out hand take (--batch takes per call): one untimed warm-up pass (it also uploads the \
         candidate groups mousas searches on first use), then up to --repeat timed passes \
         within --method-budget; the median is reported. Last, the library is grown to \
         --load-segments, saved to a temporary folder, loaded (median of 3) and deleted. \
         Speed-ups are ratios of segments/s within this one run.",
     after_help = "Examples:\n  fmgpu bench estimate\n  fmgpu bench estimate --quick --json\n  \
         fmgpu bench estimate --segments 20000 --queries 50 --methods mousas,flat\n  \
+        fmgpu bench estimate --batch 0\n  \
         fmgpu --backend cpu bench estimate --load-segments 0"
 )]
 pub struct EstimateBenchArgs {
@@ -73,6 +74,11 @@ pub struct EstimateBenchArgs {
     hand: HandArg,
     #[command(flatten)]
     method_args: MethodArgs,
+    /// Hand takes per estimator call: 1, as `fmgpu estimate` runs one take per hand; 0 puts
+    /// all the held-out takes of a hand in one call (`Estimator::estimate_takes`), as an
+    /// archive job would, so the backend's per-call costs are paid once.
+    #[arg(long, default_value_t = 1, value_name = "TAKES")]
+    batch: usize,
     /// Seed of the library's clips; the held-out clips use seed + 1.
     #[arg(long, default_value_t = 2015)]
     seed: u64,
@@ -193,6 +199,8 @@ struct Report {
     quick: bool,
     seed: u64,
     query_seed: u64,
+    /// Hand takes per estimator call (0: all of a hand's).
+    batch: usize,
     library: BuildRow,
     queries: QueryRow,
     methods: Vec<MethodRow>,
@@ -522,6 +530,8 @@ struct MethodBench<'a> {
     method: Method,
     backend: &'a Bench,
     estimators: Vec<Estimator<'a, Bench>>,
+    /// Hand takes per estimator call (0: all of a hand's).
+    batch: usize,
     fit: Vec<FitRow>,
     warmup_s: f64,
     passes_s: Vec<f64>,
@@ -537,6 +547,7 @@ impl<'a> MethodBench<'a> {
         library: &'a Library,
         options: EstimateOptions,
         sides: &[HandSide],
+        batch: usize,
     ) -> anyhow::Result<Self> {
         let mut fit = Vec::new();
         let mut estimators = Vec::new();
@@ -563,6 +574,7 @@ impl<'a> MethodBench<'a> {
             method: options.method,
             backend,
             estimators,
+            batch,
             fit,
             warmup_s: 0.0,
             passes_s: Vec::new(),
@@ -571,19 +583,38 @@ impl<'a> MethodBench<'a> {
         })
     }
 
-    /// Estimates every query once, one hand take per call as `fmgpu estimate` does.
+    /// Estimates every query once, `batch` hand takes per call (in query order per hand).
     fn pass(
         &self,
         queries: &[Query],
     ) -> anyhow::Result<(f64, BackendTimes, Vec<Vec<SegmentEstimate>>)> {
+        if let Some(q) = queries
+            .iter()
+            .find(|q| !self.estimators.iter().any(|e| e.side == q.side))
+        {
+            bail!("no estimator for the {} hand", q.side);
+        }
         self.backend.take();
         let t = Instant::now();
-        let mut out = Vec::with_capacity(queries.len());
-        for q in queries {
-            let Some(e) = self.estimators.iter().find(|e| e.side == q.side) else {
-                bail!("no estimator for the {} hand", q.side);
+        let mut out = vec![Vec::new(); queries.len()];
+        for e in &self.estimators {
+            let mine: Vec<usize> = (0..queries.len())
+                .filter(|&i| queries[i].side == e.side)
+                .collect();
+            let per_call = if self.batch == 0 {
+                mine.len().max(1)
+            } else {
+                self.batch
             };
-            out.push(e.estimate(&q.hand, &q.features)?);
+            for chunk in mine.chunks(per_call) {
+                let takes: Vec<_> = chunk
+                    .iter()
+                    .map(|&i| (&queries[i].hand, &queries[i].features[..]))
+                    .collect();
+                for (&i, estimates) in chunk.iter().zip(e.estimate_takes(&takes)?) {
+                    out[i] = estimates;
+                }
+            }
         }
         Ok((t.elapsed().as_secs_f64(), self.backend.take(), out))
     }
@@ -958,8 +989,16 @@ pub fn run(globals: &Globals, args: &EstimateBenchArgs) -> anyhow::Result<()> {
         frames: query_segments().map(|s| s.len() as u64).sum(),
     };
     say(format!(
-        "queries: {} held-out clips (seed {query_seed}), {} hand takes, {} segments ({} active)",
-        query_row.takes, query_row.hand_takes, query_row.segments, query_row.active
+        "queries: {} held-out clips (seed {query_seed}), {} hand takes, {} segments ({} active); {}",
+        query_row.takes,
+        query_row.hand_takes,
+        query_row.segments,
+        query_row.active,
+        match args.batch {
+            0 => "all of a hand's takes per call".to_string(),
+            1 => "one hand take per call".to_string(),
+            n => format!("{n} hand takes per call"),
+        }
     ));
 
     let mut benches = Vec::new();
@@ -971,7 +1010,7 @@ pub fn run(globals: &Globals, args: &EstimateBenchArgs) -> anyhow::Result<()> {
             model: args.method_args.model_options(),
             ..EstimateOptions::default()
         };
-        let mut b = MethodBench::fit(&backend, &library, estimate_options, &sides)?;
+        let mut b = MethodBench::fit(&backend, &library, estimate_options, &sides, args.batch)?;
         b.warm_up(&library, &queries)?;
         benches.push(b);
     }
@@ -1038,6 +1077,7 @@ pub fn run(globals: &Globals, args: &EstimateBenchArgs) -> anyhow::Result<()> {
         adapter,
         quick: args.quick,
         seed: args.seed,
+        batch: args.batch,
         query_seed,
         library: library_row,
         queries: query_row,

@@ -73,8 +73,8 @@ pub fn open_backend(choice: BackendChoice) -> anyhow::Result<AnyBackend> {
 /// instance. The layer only reorders adapters, and fmgpu picks its own, so it is turned off
 /// there unless the user set `NODEVICE_SELECT` themselves. Runs before any thread exists.
 fn quiet_headless_vulkan() {
-    let runtime_dir_ok = std::env::var_os("XDG_RUNTIME_DIR")
-        .is_some_and(|d| std::path::Path::new(&d).is_dir());
+    let runtime_dir_ok =
+        std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_dir());
     if !runtime_dir_ok && std::env::var_os("NODEVICE_SELECT").is_none() {
         std::env::set_var("NODEVICE_SELECT", "1");
     }

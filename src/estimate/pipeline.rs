@@ -1,9 +1,54 @@
 //! The estimator for new inputs: one hand of a library fitted once, its candidate sets
 //! resident on the backend, and per input take the decisions, the retrieval and the
 //! input-aligned finger motion of every segment.
+//!
+//! ```no_run
+//! use fmgpu::engine::{AnyBackend, BackendChoice};
+//! use fmgpu::estimate::pipeline::{EstimateOptions, Estimator};
+//! use fmgpu::gpu::GpuOptions;
+//! use fmgpu::library::Library;
+//! use fmgpu::mocap::{find_hands, read_bvh, HandSide};
+//! use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions};
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let library = Library::load("gestures.fmlib".as_ref())?;
+//! // Inputs are analysed with the settings the library was built with.
+//! let analysis: AnalysisOptions = serde_json::from_value(library.build.analysis.clone())?;
+//! let (backend, _warning) = AnyBackend::open(BackendChoice::Auto, &GpuOptions::from_env()?)?;
+//! // Fit once per hand, then estimate as many takes as you like, several per call.
+//! let estimator = Estimator::new(&backend, &library, HandSide::Right, EstimateOptions::default())?;
+//! let mut takes = Vec::new();
+//! for path in ["take_01.bvh", "take_02.bvh"] {
+//!     let bvh = read_bvh(path.as_ref())?;
+//!     let hands = find_hands(&bvh.skeleton, None)?;
+//!     if let Some(map) = hands.get(HandSide::Right) {
+//!         takes.push(analyze_hand(&bvh, map, &analysis)?);
+//!     }
+//! }
+//! let refs: Vec<_> = takes.iter().collect();
+//! let features = take_features(&backend, &refs)?;
+//! let batch: Vec<_> = takes.iter().zip(&features).map(|(t, f)| (t, &f[..])).collect();
+//! for estimates in estimator.estimate_takes(&batch)? {
+//!     for e in &estimates {
+//!         let best = &e.retrieved[0];
+//!         println!(
+//!             "frames {}..={}: library segment {} ({:?}), DTW {:.3}",
+//!             e.start, e.end, best.segment, library.label_of(best.segment as usize), best.distance
+//!         );
+//!         // The retrieved finger motion mapped onto the input's frames: frames × joints
+//!         // local rotations, in the layout of the retrieved segment's hand.
+//!         let layout = &library.layouts[library.segments[best.segment as usize].layout as usize];
+//!         let rotations = estimator.fingers(e, layout)?;
+//!         assert_eq!(rotations.len(), (e.end - e.start + 1) * layout.joints.len());
+//!     }
+//! }
+//! # Ok(())
+//! # }
+//! ```
 use super::joerg::{self, JoergWeights};
 use super::model::{
-    adjacent_passives, contexts, Decision, Group, Model, ModelOptions, PassiveContext,
+    adjacent_passives, contexts as contexts_of, Decision, Group, Model, ModelOptions,
+    PassiveContext,
 };
 use super::retrieve::{
     align, blended_fingers, pairwise_matrix, AlignedRetrieval, ResidentSet, RetrievalSpace,
@@ -86,6 +131,8 @@ pub enum EstimateError {
     Library(#[from] LibraryError),
     #[error("the input's {0} hand has no wrist trajectory to estimate from")]
     NoInput(HandSide),
+    #[error("{features} feature rows given for a take of {segments} segments (compute them with motion::analysis::take_features)")]
+    FeatureCount { features: usize, segments: usize },
 }
 
 /// What was estimated for one segment of the input.
@@ -176,50 +223,101 @@ impl<'a, B: Backend> Estimator<'a, B> {
         take: &HandTake,
         features: &[SegmentFeatures],
     ) -> Result<Vec<SegmentEstimate>, EstimateError> {
+        Ok(self
+            .estimate_takes(&[(take, features)])?
+            .pop()
+            .unwrap_or_default())
+    }
+
+    /// Estimates several takes of this hand at once: the same result as [`Self::estimate`]
+    /// on each, with one backend search per candidate group and one alignment for all of
+    /// them, so the per-call costs of the backend are paid once per batch (what an archive
+    /// job wants).
+    pub fn estimate_takes(
+        &self,
+        takes: &[(&HandTake, &[SegmentFeatures])],
+    ) -> Result<Vec<Vec<SegmentEstimate>>, EstimateError> {
+        if let Some((take, features)) = takes
+            .iter()
+            .find(|(take, features)| features.len() != take.segments.len())
+        {
+            return Err(EstimateError::FeatureCount {
+                features: features.len(),
+                segments: take.segments.len(),
+            });
+        }
         let space = self.all.space;
         let mut queries = Trajectories::new(space.dim()).map_err(EstimateError::Engine)?;
-        for s in &take.segments {
-            space.push(&mut queries, take.orientations(s), take.positions(s))?;
+        let mut starts = Vec::with_capacity(takes.len());
+        for (take, _) in takes {
+            starts.push(queries.len());
+            for s in &take.segments {
+                space.push(&mut queries, take.orientations(s), take.positions(s))?;
+            }
         }
         let k = self.options.blend.max(1);
         let (decisions, retrieved): Retrieved = match self.options.method {
-            Method::Mousas => self.retrieve_mousas(&queries, features, k)?,
+            Method::Mousas => self.retrieve_mousas(&queries, takes, &starts, k)?,
             Method::Flat => (
-                vec![None; take.segments.len()],
+                vec![None; queries.len()],
                 self.all.nearest(self.backend, &queries, k)?,
             ),
-            Method::Joerg2012 => (
-                vec![None; take.segments.len()],
-                self.retrieve_joerg(take, k)?,
-            ),
+            Method::Joerg2012 => {
+                let mut found = Vec::with_capacity(queries.len());
+                for (take, _) in takes {
+                    found.extend(self.retrieve_joerg(take, k)?);
+                }
+                (vec![None; queries.len()], found)
+            }
         };
         let aligned = align(self.backend, &self.all, &queries, &retrieved)?;
-        Ok(take
-            .segments
+        let mut estimates = decisions.into_iter().zip(aligned);
+        Ok(takes
             .iter()
-            .zip(decisions)
-            .zip(aligned)
-            .map(|((s, decision), retrieved)| SegmentEstimate {
-                start: s.start,
-                end: s.end,
-                decision,
-                retrieved,
+            .map(|(take, _)| {
+                take.segments
+                    .iter()
+                    .zip(estimates.by_ref())
+                    .map(|(s, (decision, retrieved))| SegmentEstimate {
+                        start: s.start,
+                        end: s.end,
+                        decision,
+                        retrieved,
+                    })
+                    .collect()
             })
             .collect())
     }
 
+    /// `queries` holds the segments of every take, take `t`'s from `starts[t]` on.
     fn retrieve_mousas(
         &self,
         queries: &Trajectories,
-        features: &[SegmentFeatures],
+        takes: &[(&HandTake, &[SegmentFeatures])],
+        starts: &[usize],
         k: usize,
     ) -> Result<Retrieved, EstimateError> {
         let model = self
             .model
             .as_ref()
             .ok_or(EstimateError::NoInput(self.side))?;
-        let decisions: Vec<Decision> = features.iter().map(|f| model.decide(f)).collect();
-        let contexts = contexts(&decisions);
+        let decisions: Vec<Decision> = takes
+            .iter()
+            .flat_map(|(_, features)| features.iter().map(|f| model.decide(f)))
+            .collect();
+        // Contexts are per take; their neighbour indices become indices into `queries`.
+        let mut contexts = Vec::with_capacity(decisions.len());
+        for (t, &start) in starts.iter().enumerate() {
+            let end = starts.get(t + 1).copied().unwrap_or(decisions.len());
+            contexts.extend(
+                contexts_of(&decisions[start..end])
+                    .into_iter()
+                    .map(|mut c| {
+                        c.neighbour = c.neighbour.map(|j| j + start);
+                        c
+                    }),
+            );
+        }
         let searched: Vec<Vec<Group>> = decisions
             .iter()
             .zip(&contexts)
