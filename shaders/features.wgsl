@@ -1,18 +1,27 @@
 // Per-segment wrist features: one invocation walks one segment of a packed, ragged batch
 // (positions xyz, unit quaternions xyzw) and writes its six features (see
 // engine::SegmentFeatures for the definitions).
+// Resumable: a dispatch walks at most `params.budget` frames of each segment and keeps its
+// sums in `state`; the host repeats the dispatch until every segment is done. lavapipe
+// silently ends an invocation's loops after 65535 iterations, and a whole take of an idle
+// hand is one segment (18 minutes at 60 fps reach that).
 // CPU mirror: src/cpu/features.rs. Host side: src/gpu/features.rs.
 
 override WG: u32 = 64u;
 
 const SMALL_ANGLE: f32 = 1e-7;       // cpu::features::SMALL_ANGLE
 
+// A segment's sums between dispatches, STATE_WORDS values: the next frame (0: not begun;
+// the frame count: done), qsum xyzw, dist, ang, acc, ang_acc, prev_q xyzw, prev_w xyz.
+// twin: gpu::features::STATE_WORDS
+const STATE_WORDS: u32 = 16u;
+
 // twin: gpu::features::FeatureParams
 struct FeatureParams {
     n_segments: u32,
     fps: f32,
+    budget: u32,         // frames per segment and dispatch
     _pad0: u32,
-    _pad1: u32,
 }
 
 // twin: gpu::features::FeatureOut
@@ -26,7 +35,7 @@ struct FeatureOut {
     mean_angular_speed: f32,
     mean_acceleration: f32,
     mean_angular_acceleration: f32,
-    _pad0: f32,
+    done: f32,           // 1 once the segment's features are final
     _pad1: f32,
     _pad2: f32,
 }
@@ -36,6 +45,7 @@ struct FeatureOut {
 @group(0) @binding(2) var<storage, read> rotations: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> segments: array<vec2<u32>>;
 @group(0) @binding(4) var<storage, read_write> out: array<FeatureOut>;
+@group(0) @binding(5) var<storage, read_write> state: array<f32>;
 
 fn pos(f: u32) -> vec3<f32> {
     return vec3<f32>(positions[3u * f], positions[3u * f + 1u], positions[3u * f + 2u]);
@@ -88,10 +98,15 @@ fn segment_features(
     let s = seg.x;
     let n = seg.y;
     let fps = params.fps;
-    var o = FeatureOut(0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let st = idx * STATE_WORDS;
+    var o = FeatureOut(0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
     if n == 0u {
         out[idx] = o;
         return;
+    }
+    var t = bitcast<u32>(state[st]);
+    if t >= n {
+        return;                      // finished by an earlier dispatch
     }
     let q0 = rot(s);
     var qsum = q0;
@@ -101,7 +116,25 @@ fn segment_features(
     var ang_acc = 0.0;
     var prev_q = q0;
     var prev_w = vec3<f32>(0.0);
-    for (var t = 1u; t < n; t++) {
+    if t == 0u {
+        t = 1u;
+    } else {
+        qsum = vec4<f32>(state[st + 1u], state[st + 2u], state[st + 3u], state[st + 4u]);
+        dist = state[st + 5u];
+        ang = state[st + 6u];
+        acc = state[st + 7u];
+        ang_acc = state[st + 8u];
+        prev_q = vec4<f32>(state[st + 9u], state[st + 10u], state[st + 11u], state[st + 12u]);
+        prev_w = vec3<f32>(state[st + 13u], state[st + 14u], state[st + 15u]);
+    }
+    var stop = n;
+    if n - t > params.budget {
+        stop = t + params.budget;
+    }
+    loop {
+        if t >= stop {
+            break;
+        }
         let qt = rot(s + t);
         if dot(qt, q0) < 0.0 {
             qsum += -qt;
@@ -118,6 +151,26 @@ fn segment_features(
         }
         prev_q = qt;
         prev_w = w;
+        t += 1u;
+    }
+    state[st] = bitcast<f32>(t);
+    if t < n {
+        state[st + 1u] = qsum.x;
+        state[st + 2u] = qsum.y;
+        state[st + 3u] = qsum.z;
+        state[st + 4u] = qsum.w;
+        state[st + 5u] = dist;
+        state[st + 6u] = ang;
+        state[st + 7u] = acc;
+        state[st + 8u] = ang_acc;
+        state[st + 9u] = prev_q.x;
+        state[st + 10u] = prev_q.y;
+        state[st + 11u] = prev_q.z;
+        state[st + 12u] = prev_q.w;
+        state[st + 13u] = prev_w.x;
+        state[st + 14u] = prev_w.y;
+        state[st + 15u] = prev_w.z;
+        return;
     }
     o.distance = dist;
     let len = length(qsum);

@@ -6,12 +6,10 @@
 //! Tolerance: 1e-4 relative.
 mod common;
 
-use std::sync::Arc;
-
 use common::*;
 use fmgpu::cpu::CpuBackend;
 use fmgpu::engine::{synthetic, Backend, DtwOptions, FrameCost, Pairs, Trajectories};
-use fmgpu::gpu::{Gpu, GpuBackend, GpuOptions, LimitOverrides};
+use fmgpu::gpu::GpuBackend;
 use fmgpu::rng::Rng;
 
 const REL: f32 = 1e-4;
@@ -418,21 +416,6 @@ fn bounded_dtw_on_long_pairs_matches_cpu_where_it_must() {
     assert_eq!(gpu.gpu().dtw_tiles_rerun(), 0);
 }
 
-/// A context of its own on the adapter the tests use, with `steps` per dispatch (`None`:
-/// the default) and `grid` × `grid` workgroups per dispatch at most.
-fn gpu_with_steps(steps: Option<u32>, grid: Option<u32>) -> Option<GpuBackend> {
-    test_gpu()?;
-    let opts = GpuOptions {
-        dtw_steps_per_dispatch: steps,
-        limits: LimitOverrides {
-            max_compute_workgroups_per_dimension: grid,
-            ..LimitOverrides::default()
-        },
-        ..GpuOptions::from_env().unwrap()
-    };
-    Some(GpuBackend::with_gpu(Arc::new(Gpu::new(&opts).unwrap())))
-}
-
 fn assert_same_bits(seed: u64, what: &str, a: &[f32], b: &[f32]) {
     assert_eq!(a.len(), b.len(), "seed {seed} {what}: lengths");
     for (k, (x, y)) in a.iter().zip(b).enumerate() {
@@ -460,7 +443,7 @@ fn resuming_every_few_steps_changes_no_bit() {
     ];
     let mut abandoned = 0;
     for (case, (steps, grid, qlens)) in configs.into_iter().enumerate() {
-        let Some(small) = gpu_with_steps(steps, grid) else {
+        let Some(small) = test_backend_with_budget(steps, grid) else {
             return;
         };
         let seed = 700 + case as u64;
@@ -519,7 +502,7 @@ fn resuming_every_few_steps_changes_no_bit() {
 fn loops_cut_short_by_the_driver_are_rerun_not_returned() {
     // A budget far past lavapipe's limit: every tile runs in one dispatch, the long ones
     // are cut short there, the probe sees it, and they are rerun with every loop counted.
-    let Some(gpu) = gpu_with_steps(Some(50_000_000), None) else {
+    let Some(gpu) = test_backend_with_budget(Some(50_000_000), None) else {
         return;
     };
     let seed = 800;

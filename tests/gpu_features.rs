@@ -1,6 +1,7 @@
 //! Segment features and class statistics on the GPU against the CPU mirror: ragged
 //! batches, 0/1/2-frame segments, overlapping segments, empty batches, and batches
-//! split over several dispatches by lowered limits. Tolerance: 1e-4 relative.
+//! split over several dispatches by lowered limits, segments past lavapipe's loop limit and
+//! the resumable kernel stopped every few frames. Tolerance: 1e-4 relative.
 mod common;
 
 use common::*;
@@ -187,6 +188,106 @@ fn class_stats_case(gpu: &GpuBackend, seeds: std::ops::Range<u64>) {
                 c.std[k]
             );
             assert!(g.mean[k].is_finite() && g.std[k].is_finite());
+        }
+    }
+}
+
+/// Segments of the given lengths, back to back.
+fn batch_of_lengths(rng: &mut Rng, lens: &[usize]) -> Batch {
+    let mut b = Batch {
+        pos: Vec::new(),
+        rot: Vec::new(),
+        segs: Vec::new(),
+    };
+    for &len in lens {
+        b.segs.push(FrameRange {
+            start: b.pos.len() as u32,
+            len: len as u32,
+        });
+        b.pos.extend(synthetic::wrist_positions(rng, len));
+        b.rot.extend(synthetic::wrist_orientations(rng, len));
+    }
+    b
+}
+
+fn features_of(gpu: &GpuBackend, b: &Batch) -> Vec<SegmentFeatures> {
+    gpu.segment_features(&SegmentBatch {
+        positions: &b.pos,
+        rotations: &b.rot,
+        segments: &b.segs,
+        fps: 60.0,
+    })
+    .unwrap()
+}
+
+#[test]
+fn segments_past_the_drivers_loop_limit_match_cpu() {
+    // lavapipe ends a loop after 65535 iterations without an error; the single-pass kernel
+    // this replaced returned the features of the first 65535 frames of these (a whole
+    // idle-hand take of 18 or 39 minutes at 60 fps is one segment).
+    let Some(gpu) = test_backend() else { return };
+    let seed = 70_000;
+    let b = batch_of_lengths(&mut Rng::new(seed), &[40, 70_000, 5, 140_000, 2, 65_536]);
+    compare(&gpu, seed, &b, 60.0);
+}
+
+#[test]
+fn resuming_every_few_frames_changes_no_bit() {
+    let Some(gpu) = test_backend() else { return };
+    let seed = 71;
+    let mut rng = Rng::new(seed);
+    let mut b = batch(&mut rng, 150, 90);
+    b.segs.push(FrameRange { start: 0, len: 1 });
+    let want = features_of(&gpu, &b);
+    // 1 and 2 frames a dispatch cross the first-frame and acceleration starts; 37 and 64
+    // stop at odd places; a 2 × 2 grid makes several chunks.
+    for (budget, grid) in [(1u32, None), (2, None), (37, None), (64, Some(2u32))] {
+        let Some(small) = test_backend_with_budget(Some(budget), grid) else {
+            return;
+        };
+        let got = features_of(&small, &b);
+        for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+            for (x, y) in feature_values(g).iter().zip(feature_values(w)) {
+                assert_eq!(
+                    x.to_bits(),
+                    y.to_bits(),
+                    "seed {seed} budget {budget} segment {k} ({:?}): {g:?} vs {w:?}",
+                    b.segs[k]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn loops_cut_short_by_the_driver_are_an_error_not_features() {
+    // A budget far past lavapipe's loop limit: one dispatch per chunk, cut short there.
+    let Some(gpu) = test_backend_with_budget(Some(50_000_000), None) else {
+        return;
+    };
+    let b = batch_of_lengths(&mut Rng::new(72), &[30, 70_000]);
+    let got = gpu.segment_features(&SegmentBatch {
+        positions: &b.pos,
+        rotations: &b.rot,
+        segments: &b.segs,
+        fps: 60.0,
+    });
+    if gpu.gpu().adapter().name.to_lowercase().contains("llvmpipe") {
+        let err = got.expect_err("lavapipe cut the loop short, yet features came back");
+        assert!(err.to_string().contains("did not finish"), "{err}");
+    } else {
+        let cpu = CpuBackend::new()
+            .segment_features(&SegmentBatch {
+                positions: &b.pos,
+                rotations: &b.rot,
+                segments: &b.segs,
+                fps: 60.0,
+            })
+            .unwrap();
+        for (g, c) in got.unwrap().iter().zip(&cpu) {
+            for (x, y) in feature_values(g).iter().zip(feature_values(c)) {
+                assert!(close(*x, y, 1e-4, 1e-5), "{g:?} vs {c:?}");
+            }
         }
     }
 }

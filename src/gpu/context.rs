@@ -93,11 +93,11 @@ pub struct GpuOptions {
     /// Upper bound on any single wait for the GPU.
     pub poll_timeout: Duration,
     pub limits: LimitOverrides,
-    /// Loop steps the DTW distance kernel takes per invocation and dispatch; `None`: a
-    /// budget under lavapipe's silent limit of 65535 loop iterations per invocation.
-    /// Tests lower it to exercise the resumable path, or raise it past the limit to check
-    /// that truncated invocations are caught.
-    pub dtw_steps_per_dispatch: Option<u32>,
+    /// Loop steps the resumable kernels (DTW distances, segment features) take per
+    /// invocation and dispatch; `None`: 49,152, under lavapipe's silent limit of
+    /// 65535 loop iterations per invocation. Tests lower it to exercise the resumable
+    /// paths, or raise it past the limit to check that truncated invocations are caught.
+    pub loop_budget: Option<u32>,
 }
 
 impl Default for GpuOptions {
@@ -107,7 +107,7 @@ impl Default for GpuOptions {
             adapter_name: None,
             poll_timeout: DEFAULT_POLL_TIMEOUT,
             limits: LimitOverrides::default(),
-            dtw_steps_per_dispatch: None,
+            loop_budget: None,
         }
     }
 }
@@ -213,7 +213,7 @@ pub struct Gpu {
     adapter: AdapterSummary,
     limits: KernelLimits,
     timeout: Duration,
-    dtw_steps: Option<u32>,
+    loop_budget: u32,
     /// DTW tiles rerun with every loop counted (see [`Gpu::dtw_tiles_rerun`]).
     dtw_reruns: AtomicU64,
     /// Set by the device-lost callback; checked before each submit so a lost device gives
@@ -397,7 +397,7 @@ impl Gpu {
             adapter: AdapterSummary::from_info(info),
             limits,
             timeout: opts.poll_timeout,
-            dtw_steps: opts.dtw_steps_per_dispatch,
+            loop_budget: opts.loop_budget.unwrap_or(LOOP_BUDGET).max(1),
             dtw_reruns: AtomicU64::new(0),
             lost,
             uncaptured,
@@ -426,9 +426,10 @@ impl Gpu {
         self.timeout
     }
 
-    /// [`GpuOptions::dtw_steps_per_dispatch`].
-    pub fn dtw_steps_per_dispatch(&self) -> Option<u32> {
-        self.dtw_steps
+    /// Loop steps per invocation and dispatch of the resumable kernels
+    /// ([`GpuOptions::loop_budget`]).
+    pub fn loop_budget(&self) -> u32 {
+        self.loop_budget
     }
 
     /// How many DTW tiles this context has had to rerun with every loop counted because

@@ -717,7 +717,7 @@ pub(crate) fn run_tiles(
     let w = refs.lanes as usize;
     let nt = tiles.len(part.blocks.len() as u32);
     let band = shader_band(opts);
-    let budget = gpu.dtw_steps_per_dispatch().unwrap_or(LOOP_BUDGET).max(1);
+    let budget = gpu.loop_budget();
     let fast = StepCosts::UNROLLED;
     let steps: Vec<u64> = (0..nt)
         .map(|t| tiles.shape(t, qc, refs, part).steps(band, fast))

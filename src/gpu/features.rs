@@ -1,10 +1,14 @@
 //! Host side of `shaders/features.wgsl`: packs segments into chunks whose frames fit one
-//! binding, dispatches one invocation per segment and unpacks the features.
+//! binding, dispatches one invocation per segment (repeated, a bounded number of frames
+//! each, while the longest segment needs it) and unpacks the features.
 use bytemuck::{Pod, Zeroable};
 use glam::Quat;
 
 use crate::engine::{EngineError, FrameRange, SegmentBatch, SegmentFeatures};
 use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource};
+
+/// Values per segment of the kernel's resumable state (`STATE_WORDS` in features.wgsl).
+const STATE_WORDS: u64 = 16;
 
 pub(crate) const FEATURES_SHADER: ShaderSource = ShaderSource {
     name: "features.wgsl",
@@ -17,7 +21,8 @@ pub(crate) const FEATURES_SHADER: ShaderSource = ShaderSource {
 struct FeatureParams {
     n_segments: u32,
     fps: f32,
-    _pad: [u32; 2],
+    budget: u32,
+    _pad: u32,
 }
 
 /// twin: `FeatureOut` in shaders/features.wgsl
@@ -30,7 +35,9 @@ struct FeatureOut {
     mean_angular_speed: f32,
     mean_acceleration: f32,
     mean_angular_acceleration: f32,
-    _pad: [f32; 3],
+    /// 1 once the kernel has finished the segment.
+    done: f32,
+    _pad: [f32; 2],
 }
 
 /// Invocations per workgroup: a few subgroups' worth, since segments are independent.
@@ -57,8 +64,8 @@ pub(crate) fn segment_features(
     let bind = gpu.limits().max_binding().min(u32::MAX as u64 * 4);
     // The rotation buffer (16 bytes a frame) is the largest per frame.
     let max_frames = bind / 16;
-    let max_segs = (bind / std::mem::size_of::<FeatureOut>() as u64)
-        .min(gpu.max_groups_per_dispatch() * wg as u64);
+    // The state (64 bytes a segment) is the largest per segment.
+    let max_segs = (bind / (STATE_WORDS * 4)).min(gpu.max_groups_per_dispatch() * wg as u64);
     let mut i = 0;
     while i < segs.len() {
         let start = i;
@@ -120,14 +127,19 @@ fn run_chunk(
             limit_name: "max_compute_workgroups_per_dimension²",
             limit: gpu.max_groups_per_dispatch(),
         })?;
+    // Each dispatch walks up to `budget` frames of every segment (frame 0 needs none).
+    let budget = gpu.loop_budget();
+    let longest = segs.iter().map(|s| s.len).max().unwrap_or(0);
+    let times = longest.saturating_sub(1).div_ceil(budget) as u64;
     let params = FeatureParams {
         n_segments: count,
         fps: batch.fps,
-        _pad: [0; 2],
+        budget,
+        _pad: 0,
     };
     let out_bytes = count as u64 * std::mem::size_of::<FeatureOut>() as u64;
     let context = "computing segment features";
-    let (encoder, out_buf) = gpu.scoped(context, || -> Result<_, GpuError> {
+    let (bufs, out_buf, state) = gpu.scoped(context, || -> Result<_, GpuError> {
         let uniform = gpu.uniform_buffer("feature params", &params)?;
         let p = gpu.storage_buffer(
             "positions",
@@ -145,19 +157,31 @@ fn run_chunk(
             wgpu::BufferUsages::empty(),
         )?;
         let out_buf = gpu.output_buffer("features", out_bytes)?;
-        let mut encoder = gpu.encoder(context);
-        gpu.record(
-            &mut encoder,
-            &Dispatch {
-                pipeline,
-                buffers: &[&uniform, &p, &r, &s, &out_buf],
-                groups,
-            },
-        );
-        Ok((encoder, out_buf))
+        // wgpu zeroes new buffers: every segment starts not begun.
+        let state = gpu.output_buffer("feature state", count as u64 * STATE_WORDS * 4)?;
+        Ok(([uniform, p, r, s], out_buf, state))
     })??;
-    let bytes = gpu.submit_and_read(context, encoder, &[(&out_buf, out_bytes)])?;
+    let [uniform, p, r, s] = &bufs;
+    let dispatch = Dispatch {
+        pipeline,
+        buffers: &[uniform, p, r, s, &out_buf, &state],
+        groups,
+    };
+    let bytes = gpu.run_repeated(context, &dispatch, times, &[(&out_buf, out_bytes)])?;
     let raw: &[FeatureOut] = bytemuck::cast_slice(bytes.first().map_or(&[][..], |b| b.as_slice()));
+    // A driver that ended the loop early leaves a segment unfinished: an error, never
+    // features of part of it.
+    if let Some(k) = raw.iter().position(|o| o.done != 1.0) {
+        return Err(GpuError::Internal {
+            context: context.into(),
+            message: format!(
+                "segment {k} of the chunk ({} frames) did not finish in {times} dispatches of \
+                 {budget} frames",
+                segs[k].len
+            ),
+        }
+        .into());
+    }
     Ok(raw
         .iter()
         .map(|o| SegmentFeatures {

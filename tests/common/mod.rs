@@ -16,10 +16,13 @@ fn skipping() -> bool {
 }
 
 fn open(limits: LimitOverrides) -> Option<Arc<Gpu>> {
-    let opts = GpuOptions {
+    open_with(GpuOptions {
         limits,
         ..GpuOptions::from_env().unwrap_or_else(|e| panic!("bad GPU environment: {e}"))
-    };
+    })
+}
+
+fn open_with(opts: GpuOptions) -> Option<Arc<Gpu>> {
     match Gpu::new(&opts) {
         Ok(g) => Some(Arc::new(g)),
         Err(e) if skipping() => {
@@ -56,6 +59,20 @@ pub fn test_gpu_small_grid(n: u32) -> Option<Arc<Gpu>> {
         max_compute_workgroups_per_dimension: Some(n),
         ..LimitOverrides::default()
     })
+}
+
+/// A context of its own with `budget` loop steps per dispatch for the resumable kernels
+/// (`None`: the default) and at most `grid` × `grid` workgroups per dispatch.
+pub fn test_backend_with_budget(budget: Option<u32>, grid: Option<u32>) -> Option<GpuBackend> {
+    open_with(GpuOptions {
+        loop_budget: budget,
+        limits: LimitOverrides {
+            max_compute_workgroups_per_dimension: grid,
+            ..LimitOverrides::default()
+        },
+        ..GpuOptions::from_env().unwrap_or_else(|e| panic!("bad GPU environment: {e}"))
+    })
+    .map(GpuBackend::with_gpu)
 }
 
 pub fn test_backend() -> Option<GpuBackend> {
