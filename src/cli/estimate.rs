@@ -180,9 +180,11 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
                 s.end,
                 s.phase.unwrap_or(s.library_phase.unwrap_or("-")),
                 s.phase_margin.map_or("-".into(), |m| format!("{m:.2}")),
+                // A passive segment has no type of its own: the gesture its retrieved
+                // preparation or retraction belongs to, in parentheses.
                 s.gesture
                     .clone()
-                    .or_else(|| s.library_label.clone())
+                    .or_else(|| s.library_label.as_ref().map(|l| format!("({l})")))
                     .unwrap_or_else(|| "-".into()),
                 s.gesture_margin.map_or("-".into(), |m| format!("{m:.2}")),
                 src,
@@ -190,5 +192,9 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
             );
         }
     }
+    println!(
+        "\nmargins: the winner's lead (k-NN: vote share, 1 = unanimous); (gesture): the gesture \
+         a passive segment's retrieved library segment belongs to"
+    );
     Ok(())
 }

@@ -227,7 +227,7 @@ impl TypeModel {
 
     /// The best type under `scorer`; `None` when no type has an active segment.
     pub fn classify(&self, row: &FeatureRow, scorer: Scorer) -> Option<TypeDecision> {
-        decide(&self.scores(row, scorer))
+        decide_scores(&self.scores(row, scorer), scorer)
     }
 }
 
@@ -255,6 +255,17 @@ pub fn decide(scores: &[f32]) -> Option<TypeDecision> {
         margin: second.map_or(f32::INFINITY, |s| scores[s] - scores[best]),
         runner_up: second.map(|s| s as u32),
     })
+}
+
+/// [`decide`] for the scores of `scorer`. k-NN gives types without a vote no score, so a
+/// unanimous vote has no runner-up: its margin is then the winner's whole vote share (1),
+/// not +∞ (which JSON cannot hold).
+pub fn decide_scores(scores: &[f32], scorer: Scorer) -> Option<TypeDecision> {
+    let mut d = decide(scores)?;
+    if scorer == Scorer::Knn && d.runner_up.is_none() {
+        d.margin = -d.score;
+    }
+    Some(d)
 }
 
 /// Leave-one-out accuracy of `scorer` over labelled active rows: each row is classified by
@@ -410,5 +421,10 @@ mod tests {
         let d = decide(&[3.0, f32::INFINITY, 1.0]).unwrap();
         assert_eq!((d.label, d.margin, d.runner_up), (2, 2.0, Some(0)));
         assert!(decide(&[f32::INFINITY]).is_none());
+        // A unanimous k-NN vote (share 1, nobody else voted) has margin 1.
+        let d = decide_scores(&[f32::INFINITY, -1.0, f32::INFINITY], Scorer::Knn).unwrap();
+        assert_eq!((d.label, d.margin, d.runner_up), (1, 1.0, None));
+        let d = decide_scores(&[-0.25, -0.75], Scorer::Knn).unwrap();
+        assert_eq!((d.label, d.margin, d.runner_up), (1, 0.5, Some(0)));
     }
 }

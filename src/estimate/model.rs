@@ -1,7 +1,7 @@
 //! The fitted method for one hand of a library: phase centroids, gesture-type statistics,
 //! the scorer to use, and the candidate sets retrieval searches. Fitting takes a filter, so
 //! cross-validation fits the very same model on the library minus the held-out segments.
-use super::gesture_type::{choose_scorer, decide, ranking, Scorer, TypeDecision, TypeModel};
+use super::gesture_type::{choose_scorer, decide_scores, ranking, Scorer, TypeDecision, TypeModel};
 use super::phase::{PhaseDecision, PhaseModel, PhaseRule};
 use super::stats::FeatureRow;
 use crate::engine::SegmentFeatures;
@@ -605,7 +605,7 @@ impl Model {
         shortlist.truncate(self.type_shortlist);
         Decision {
             phase,
-            gesture: decide(&scores),
+            gesture: decide_scores(&scores, scorer),
             shortlist,
         }
     }
