@@ -99,8 +99,47 @@ pub fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_chain(&e));
             ExitCode::FAILURE
         }
+    }
+}
+
+/// The error and its causes, `: `-joined, leaving out a cause whose text the message
+/// already holds (library errors name their I/O cause themselves).
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in e.chain() {
+        let part = cause.to_string();
+        if text.contains(&part) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&part);
+    }
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_chain;
+
+    #[test]
+    fn causes_the_message_already_holds_are_not_repeated() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let lib = fmgpu::library::LibraryError::Io {
+            path: "/x.fmlib".into(),
+            source: io,
+        };
+        let e = anyhow::Error::new(lib).context("loading the library");
+        assert_eq!(
+            error_chain(&e),
+            "loading the library: /x.fmlib: no such file"
+        );
+        let plain =
+            anyhow::Error::new(std::io::Error::other("disk full")).context("writing out.bvh");
+        assert_eq!(error_chain(&plain), "writing out.bvh: disk full");
     }
 }
