@@ -1,7 +1,7 @@
 //! CPU mirror of `shaders/dtw_bounds.wgsl`: lower bounds of the DTW cost, max(LB_Kim,
 //! LB_Keogh), and the per-reference envelopes they use. The envelopes are built on the
 //! host for both backends (at upload), so both bound with the same boxes.
-use crate::engine::{DtwOptions, FrameCost};
+use crate::engine::{DtwOptions, FrameCost, MAX_DIM};
 
 /// Frames per envelope block: LB_Keogh's window box for a row is the union of the blocks
 /// the window touches, a slightly looser box than the exact window (still a valid bound)
@@ -61,23 +61,24 @@ pub fn align_signs(frames: &[f32], dim: usize) -> Vec<f32> {
     out
 }
 
-/// Squared distance from `a` to the box (0 inside it).
-fn box_dist2(a: &[f32], lo: &[f32], hi: &[f32], sign: f32) -> f32 {
-    let mut s = 0.0f32;
-    for d in 0..a.len() {
-        let x = sign * a[d];
-        let e = (lo[d] - x).max(x - hi[d]).max(0.0);
-        s += e * e;
-    }
-    s
-}
-
-/// A lower bound of one frame's cost against any frame inside the box.
+/// A lower bound of one frame's cost against any frame inside the box: the squared
+/// distance from `a` to the box (0 inside it), and for quaternions the smaller of that and
+/// the distance from −a, since |a − b|² ≥ dist²(a, box) and |a + b|² ≥ dist²(−a, box).
 fn row_bound(a: &[f32], lo: &[f32], hi: &[f32], cost: FrameCost) -> f32 {
-    match cost {
-        FrameCost::SquaredEuclidean => box_dist2(a, lo, hi, 1.0),
-        // Any b in the box: |a − b|² ≥ dist²(a, box) and |a + b|² ≥ dist²(−a, box).
-        FrameCost::Quaternion => box_dist2(a, lo, hi, 1.0).min(box_dist2(a, lo, hi, -1.0)),
+    let quat = cost == FrameCost::Quaternion;
+    let (mut plus, mut minus) = (0.0f32, 0.0f32);
+    for ((&x, &l), &h) in a.iter().zip(lo).zip(hi) {
+        let e = (l - x).max(x - h).max(0.0);
+        plus += e * e;
+        if quat {
+            let f = (l + x).max(-x - h).max(0.0);
+            minus += f * f;
+        }
+    }
+    if quat {
+        plus.min(minus)
+    } else {
+        plus
     }
 }
 
@@ -89,41 +90,46 @@ pub fn lower_bound(q: &[f32], r: &[f32], env: &[f32], dim: usize, opts: &DtwOpti
     if n == 0 || m == 0 {
         return 0.0;
     }
-    let fr = |x: &[f32], i: usize| -> Vec<f32> { x[i * dim..(i + 1) * dim].to_vec() };
+    fn frame(x: &[f32], i: usize, dim: usize) -> &[f32] {
+        &x[i * dim..(i + 1) * dim]
+    }
     let cost = |a: &[f32], b: &[f32]| crate::cpu::dtw::frame_cost_dyn(a, b, opts.cost);
     // LB_Kim: the first and the last cell lie on every path (one cell if both are 1 frame).
-    let mut kim = cost(&fr(q, 0), &fr(r, 0));
+    let mut kim = cost(frame(q, 0, dim), frame(r, 0, dim));
     if n > 1 || m > 1 {
-        kim += cost(&fr(q, n - 1), &fr(r, m - 1));
+        kim += cost(frame(q, n - 1, dim), frame(r, m - 1, dim));
     }
     // LB_Keogh: every query row is matched to at least one reference frame in its window.
     let blocks = m.div_ceil(ENVELOPE_BLOCK);
-    let mut lo = vec![0.0f32; dim];
-    let mut hi = vec![0.0f32; dim];
+    let mut lo = [0.0f32; MAX_DIM];
+    let mut hi = [0.0f32; MAX_DIM];
+    let (lo, hi) = (&mut lo[..dim], &mut hi[..dim]);
     let mut keogh = 0.0f32;
     let w = opts.effective_band(n, m);
-    let whole = w.is_none_or(|w| w >= n.max(m));
+    if w.is_none_or(|w| w >= n.max(m)) {
+        // Every row's window is the whole reference: one box for all rows.
+        for d in 0..dim {
+            lo[d] = env[(blocks * dim + d) * 2];
+            hi[d] = env[(blocks * dim + d) * 2 + 1];
+        }
+        for i in 0..n {
+            keogh += row_bound(frame(q, i, dim), lo, hi, opts.cost);
+        }
+        return kim.max(keogh);
+    }
+    let w = w.unwrap_or(usize::MAX);
     for i in 0..n {
-        let a = &q[i * dim..(i + 1) * dim];
-        if whole {
+        let jlo = i.saturating_sub(w);
+        let jhi = (m - 1).min(i.saturating_add(w));
+        lo.fill(f32::INFINITY);
+        hi.fill(f32::NEG_INFINITY);
+        for b in jlo / ENVELOPE_BLOCK..=jhi / ENVELOPE_BLOCK {
             for d in 0..dim {
-                lo[d] = env[(blocks * dim + d) * 2];
-                hi[d] = env[(blocks * dim + d) * 2 + 1];
-            }
-        } else {
-            let w = w.unwrap_or(usize::MAX);
-            let jlo = i.saturating_sub(w);
-            let jhi = (m - 1).min(i.saturating_add(w));
-            lo.fill(f32::INFINITY);
-            hi.fill(f32::NEG_INFINITY);
-            for b in jlo / ENVELOPE_BLOCK..=jhi / ENVELOPE_BLOCK {
-                for d in 0..dim {
-                    lo[d] = lo[d].min(env[(b * dim + d) * 2]);
-                    hi[d] = hi[d].max(env[(b * dim + d) * 2 + 1]);
-                }
+                lo[d] = lo[d].min(env[(b * dim + d) * 2]);
+                hi[d] = hi[d].max(env[(b * dim + d) * 2 + 1]);
             }
         }
-        keogh += row_bound(a, &lo, &hi, opts.cost);
+        keogh += row_bound(frame(q, i, dim), lo, hi, opts.cost);
     }
     kim.max(keogh)
 }
