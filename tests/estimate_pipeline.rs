@@ -365,3 +365,39 @@ fn takes_estimated_in_one_batch_match_one_by_one() {
         .expect_err("mismatch");
     assert!(err.to_string().contains("feature rows"), "{err}");
 }
+
+#[test]
+fn cross_validation_reports_every_stage_as_it_goes() {
+    use fmgpu::eval::cross_validate_with_progress;
+    use std::sync::Mutex;
+    let seen: Mutex<Vec<(String, usize, usize)>> = Mutex::new(Vec::new());
+    let options = EvalOptions {
+        sides: vec![HandSide::Right],
+        ..EvalOptions::default()
+    };
+    let report = cross_validate_with_progress(
+        &CpuBackend::new(),
+        library(),
+        &options,
+        &|what, done, total| seen.lock().unwrap().push((what.to_string(), done, total)),
+    )
+    .expect("eval");
+    let seen = seen.into_inner().unwrap();
+    let last = |stage: &str| {
+        seen.iter()
+            .filter(|(w, _, _)| w == stage)
+            .map(|&(_, d, t)| (d, t))
+            .max()
+    };
+    // Every fold and every oracle segment of the 197 right-hand segments is reported.
+    assert_eq!(report.segments, 197);
+    assert_eq!(last("right hand: folds"), Some((197, 197)));
+    assert_eq!(last("right hand: oracle"), Some((197, 197)));
+    for stage in [
+        "right hand: DTW of every pair",
+        "right hand: joerg2012",
+        "right hand: finger error",
+    ] {
+        assert!(last(stage).is_some(), "no {stage:?} in {seen:?}");
+    }
+}

@@ -8,7 +8,7 @@ use fmgpu::dataset::labels::Manifest;
 use fmgpu::engine::Backend;
 use fmgpu::estimate::model::PhaseChoice;
 use fmgpu::eval::cross_set::{cross_set, CrossSetRow, TestTake};
-use fmgpu::eval::{cross_validate, CvMode, EvalOptions, EvalReport};
+use fmgpu::eval::{cross_validate_with_progress, CvMode, EvalOptions, EvalReport};
 use fmgpu::library::build::{analyse_file, build_library, BuildOptions};
 use std::path::{Path, PathBuf};
 
@@ -92,7 +92,14 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     options.estimate.position_weight = args.method_args.position_weight;
     options.estimate.model = args.method_args.model_options();
     let t0 = std::time::Instant::now();
-    let mut result = cross_validate(&backend, &library, &options)?;
+    let bar = progress_bar(0, "cross-validating");
+    let mut result =
+        cross_validate_with_progress(&backend, &library, &options, &|what, done, total| {
+            bar.set_message(what.to_string());
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        })?;
+    bar.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
     if let Some(truth) = &args.truth {
         let rows = cross_set_report(&backend, &library, &args.test, truth, &options)?;

@@ -22,6 +22,7 @@ use glam::{Quat, Vec4};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// What is held out together.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -234,11 +235,25 @@ pub fn finger_error(predicted: &[Quat], truth: &[Quat]) -> (f64, usize) {
     (sum, n)
 }
 
+/// Told how a long evaluation goes: `(stage, done, total)`; called from any thread.
+pub type Progress<'a> = &'a (dyn Fn(&str, usize, usize) + Sync);
+
 /// Runs the cross-validation of every method over `library`.
 pub fn cross_validate<B: Backend>(
     backend: &B,
     library: &Library,
     options: &EvalOptions,
+) -> Result<EvalReport, EvalError> {
+    cross_validate_with_progress(backend, library, options, &|_, _, _| {})
+}
+
+/// [`cross_validate`], reporting each stage's progress (the folds, the baselines and the
+/// oracle grow with the square of the library).
+pub fn cross_validate_with_progress<B: Backend>(
+    backend: &B,
+    library: &Library,
+    options: &EvalOptions,
+    progress: Progress<'_>,
 ) -> Result<EvalReport, EvalError> {
     let mut report = EvalReport {
         cv: Some(options.cv),
@@ -269,8 +284,9 @@ pub fn cross_validate<B: Backend>(
             continue;
         }
         report.segments += members.len();
+        progress(&format!("{side} hand: DTW of every pair"), 0, 1);
         let side_eval = SideEval::new(backend, library, side, members, options)?;
-        side_eval.run(&mut tallies, &mut phase_tally, &mut report)?;
+        side_eval.run(&mut tallies, &mut phase_tally, &mut report, progress)?;
         if let Some(w) = side_eval.joerg {
             report.joerg_weights.push((side, w));
         }
@@ -419,6 +435,7 @@ impl<'a, B: Backend> SideEval<'a, B> {
         tallies: &mut [Tally],
         phase_choices: &mut [(usize, usize)],
         report: &mut EvalReport,
+        progress: Progress<'_>,
     ) -> Result<(), EvalError> {
         let k = self.options.estimate.blend.max(1);
         let n_scorers = self.options.scorers.len();
@@ -426,9 +443,17 @@ impl<'a, B: Backend> SideEval<'a, B> {
         let default_scorer = self.options.estimate.model.scorer;
 
         // Folds are independent: fit and decide them in parallel, tally in order.
-        let mut folds: Vec<Fold> = (0..self.n())
+        let n = self.n();
+        let stage = |what: &str| format!("{} hand: {what}", self.side);
+        let (folds_stage, done) = (stage("folds"), AtomicUsize::new(0));
+        progress(&folds_stage, 0, n);
+        let mut folds: Vec<Fold> = (0..n)
             .into_par_iter()
-            .map(|q| self.fold(q, k))
+            .map(|q| {
+                let fold = self.fold(q, k);
+                progress(&folds_stage, done.fetch_add(1, Ordering::Relaxed) + 1, n);
+                fold
+            })
             .collect();
         // Passive segments search in their context: the type decided for the stroke they
         // prepare or retract from, in that segment's own fold.
@@ -468,11 +493,14 @@ impl<'a, B: Backend> SideEval<'a, B> {
             tallies[i_flat].retrieved.push((g, fold.flat));
         }
 
+        progress(&stage("joerg2012"), 0, 1);
         self.run_joerg(&mut tallies[i_joerg], k)?;
-        self.run_baselines(tallies, i_mean)?;
+        self.run_baselines(tallies, i_mean, &|done| progress(&stage("oracle"), done, n))?;
 
         // Align every retrieval in one batch per method and score the finger motion.
-        for tally in tallies.iter_mut().take(i_mean) {
+        let fingers_stage = stage("finger error");
+        for (m, tally) in tallies.iter_mut().take(i_mean).enumerate() {
+            progress(&fingers_stage, m, i_mean);
             self.score_fingers(tally)?;
         }
         Ok(())
@@ -701,7 +729,14 @@ impl<'a, B: Backend> SideEval<'a, B> {
     }
 
     /// Mean-pose and oracle baselines.
-    fn run_baselines(&self, tallies: &mut [Tally], i_mean: usize) -> Result<(), EvalError> {
+    /// The mean-pose baseline and the oracle (`oracle_done` is told how many segments the
+    /// oracle has scored).
+    fn run_baselines(
+        &self,
+        tallies: &mut [Tally],
+        i_mean: usize,
+        oracle_done: &dyn Fn(usize),
+    ) -> Result<(), EvalError> {
         let n = self.n();
         // Per layout, the sum of every frame's rotations (w ≥ 0 hemisphere), so that a
         // fold's mean is the total minus the held-out part.
@@ -770,11 +805,21 @@ impl<'a, B: Backend> SideEval<'a, B> {
                 let g = self.members[q] as usize;
                 let truth = self.library.fingers(g)?;
                 let layout = &self.library.layouts[self.library.segments[g].layout as usize];
+                // Every candidate's error in parallel (the angles dominate), the first
+                // smallest kept.
+                let errors = aligned
+                    .into_par_iter()
+                    .flatten()
+                    .map(|a| {
+                        let single =
+                            crate::estimate::retrieve::AlignedRetrieval { weight: 1.0, ..a };
+                        let p =
+                            blended_fingers(self.library, std::slice::from_ref(&single), layout)?;
+                        Ok(finger_error(&p, &truth))
+                    })
+                    .collect::<Result<Vec<_>, LibraryError>>()?;
                 let mut best: Option<(f64, usize)> = None;
-                for a in aligned.into_iter().flatten() {
-                    let single = crate::estimate::retrieve::AlignedRetrieval { weight: 1.0, ..a };
-                    let p = blended_fingers(self.library, std::slice::from_ref(&single), layout)?;
-                    let e = finger_error(&p, &truth);
+                for e in errors {
                     if best.is_none_or(|b| e.0 / (e.1.max(1) as f64) < b.0 / (b.1.max(1) as f64)) {
                         best = Some(e);
                     }
@@ -782,6 +827,7 @@ impl<'a, B: Backend> SideEval<'a, B> {
                 if let Some(e) = best {
                     tallies[i_oracle].add_finger_error(g as u32, e);
                 }
+                oracle_done(q + 1);
             }
         }
         Ok(())

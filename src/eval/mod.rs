@@ -4,4 +4,6 @@ pub mod cross_set;
 pub mod cv;
 pub mod segmentation;
 
-pub use cv::{cross_validate, CvMode, EvalOptions, EvalReport, MethodReport};
+pub use cv::{
+    cross_validate, cross_validate_with_progress, CvMode, EvalOptions, EvalReport, MethodReport,
+};
