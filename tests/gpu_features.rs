@@ -17,6 +17,18 @@ struct Batch {
     segs: Vec<FrameRange>,
 }
 
+impl Batch {
+    /// The features of every segment at 60 fps on `backend`.
+    fn features<B: Backend>(&self, backend: &B) -> fmgpu::engine::Result<Vec<SegmentFeatures>> {
+        backend.segment_features(&SegmentBatch {
+            positions: &self.pos,
+            rotations: &self.rot,
+            segments: &self.segs,
+            fps: 60.0,
+        })
+    }
+}
+
 fn batch(rng: &mut Rng, n_segs: usize, max_len: usize) -> Batch {
     let mut b = Batch {
         pos: Vec::new(),
@@ -210,16 +222,6 @@ fn batch_of_lengths(rng: &mut Rng, lens: &[usize]) -> Batch {
     b
 }
 
-fn features_of(gpu: &GpuBackend, b: &Batch) -> Vec<SegmentFeatures> {
-    gpu.segment_features(&SegmentBatch {
-        positions: &b.pos,
-        rotations: &b.rot,
-        segments: &b.segs,
-        fps: 60.0,
-    })
-    .unwrap()
-}
-
 #[test]
 fn segments_past_the_drivers_loop_limit_match_cpu() {
     // lavapipe ends a loop after 65535 iterations without an error; the single-pass kernel
@@ -238,14 +240,14 @@ fn resuming_every_few_frames_changes_no_bit() {
     let mut rng = Rng::new(seed);
     let mut b = batch(&mut rng, 150, 90);
     b.segs.push(FrameRange { start: 0, len: 1 });
-    let want = features_of(&gpu, &b);
+    let want = b.features(&gpu).unwrap();
     // 1 and 2 frames a dispatch cross the first-frame and acceleration starts; 37 and 64
     // stop at odd places; a 2 × 2 grid makes several chunks.
     for (budget, grid) in [(1u32, None), (2, None), (37, None), (64, Some(2u32))] {
         let Some(small) = test_backend_with_budget(Some(budget), grid) else {
             return;
         };
-        let got = features_of(&small, &b);
+        let got = b.features(&small).unwrap();
         for (k, (g, w)) in got.iter().zip(&want).enumerate() {
             for (x, y) in feature_values(g).iter().zip(feature_values(w)) {
                 assert_eq!(
@@ -266,24 +268,12 @@ fn loops_cut_short_by_the_driver_are_an_error_not_features() {
         return;
     };
     let b = batch_of_lengths(&mut Rng::new(72), &[30, 70_000]);
-    let got = gpu.segment_features(&SegmentBatch {
-        positions: &b.pos,
-        rotations: &b.rot,
-        segments: &b.segs,
-        fps: 60.0,
-    });
+    let got = b.features(&gpu);
     if gpu.gpu().adapter().name.to_lowercase().contains("llvmpipe") {
         let err = got.expect_err("lavapipe cut the loop short, yet features came back");
         assert!(err.to_string().contains("did not finish"), "{err}");
     } else {
-        let cpu = CpuBackend::new()
-            .segment_features(&SegmentBatch {
-                positions: &b.pos,
-                rotations: &b.rot,
-                segments: &b.segs,
-                fps: 60.0,
-            })
-            .unwrap();
+        let cpu = b.features(&CpuBackend::new()).unwrap();
         for (g, c) in got.unwrap().iter().zip(&cpu) {
             for (x, y) in feature_values(g).iter().zip(feature_values(c)) {
                 assert!(close(*x, y, 1e-4, 1e-5), "{g:?} vs {c:?}");
