@@ -65,6 +65,18 @@ pub fn open_backend(choice: BackendChoice) -> anyhow::Result<AnyBackend> {
     if let Some(w) = warning {
         eprintln!("warning: {w}");
     }
+    // lavapipe and other software adapters run the kernels on the same CPU cores, with a
+    // driver's overhead on top: say so when `auto` picked one.
+    if let (BackendChoice::Auto, AnyBackend::Gpu(g)) = (choice, &backend) {
+        let adapter = g.gpu().adapter();
+        if adapter.device_type == "Cpu" {
+            eprintln!(
+                "note: the GPU adapter is {} (software, on the CPU); `--backend cpu` is \
+                 usually faster on this machine",
+                adapter.name
+            );
+        }
+    }
     Ok(backend)
 }
 
