@@ -5,6 +5,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
+# Without a desktop session Mesa's device-select layer only prints Wayland errors (the CLI
+# turns it off the same way; see quiet_headless_vulkan in src/cli/mod.rs).
+if [ ! -d "${XDG_RUNTIME_DIR:-/nonexistent}" ]; then
+  export NODEVICE_SELECT="${NODEVICE_SELECT:-1}"
+fi
 
 cargo fmt --all -- --check
 cargo clippy --release --all-targets -- -D warnings
