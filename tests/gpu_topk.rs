@@ -179,3 +179,73 @@ fn lower_bounds_match_cpu_and_bound_dtw() {
         }
     }
 }
+
+/// Long trajectories (up to 3000 frames) among short ones, and queries of 3000, 1200 and
+/// 40 frames.
+fn long_bound_case(rng: &mut Rng) -> (Trajectories, Trajectories) {
+    let q = quats_of_lengths(rng, &[3000, 40, 1200]);
+    let r = quats_of_lengths(rng, &[3000, 2, 2500, 1200, 60, 3000, 7, 900, 1, 50, 30, 20]);
+    (q, r)
+}
+
+#[test]
+fn lower_bounds_of_long_banded_pairs_match_cpu() {
+    // Wide windows over long trajectories: each row's box is the union of many envelope
+    // blocks, far past lavapipe's 65,535 loop iterations per invocation; those bounds come
+    // from the CPU mirror, the others from the kernel.
+    let Some(gpu) = test_backend() else { return };
+    let cpu = CpuBackend::new();
+    let seed = 3000;
+    let (q, r) = long_bound_case(&mut Rng::new(seed));
+    let (gr, cr) = (gpu.upload(&r).unwrap(), cpu.upload(&r).unwrap());
+    for opts in [
+        DtwOptions::new().cost(FrameCost::Quaternion).band(400),
+        DtwOptions::new().band(1000),
+        DtwOptions::new().cost(FrameCost::Quaternion),
+    ] {
+        let gl = gpu.lower_bounds(&q, &gr, &opts).unwrap();
+        let cl = cpu.lower_bounds(&q, &cr, &opts).unwrap();
+        let d = cpu.dtw(&q, &cr, Pairs::Matrix, &opts).unwrap();
+        for k in 0..gl.len() {
+            assert!(
+                close(gl[k], cl[k], 1e-4, 1e-6),
+                "seed {seed} {opts:?} pair {k}: gpu {} cpu {}",
+                gl[k],
+                cl[k]
+            );
+            assert!(
+                gl[k] <= d[k] * (1.0 + 1e-5),
+                "seed {seed} {opts:?} pair {k}: bound {} > dtw {}",
+                gl[k],
+                d[k]
+            );
+        }
+    }
+}
+
+#[test]
+fn long_banded_bounds_are_past_the_drivers_loop_limit() {
+    // The same case with no fallback (a budget far past the limit): on lavapipe the kernel
+    // alone gets some of these bounds wrong, so the test above does test the fallback.
+    let Some(gpu) = test_backend_with_budget(Some(50_000_000), None) else {
+        return;
+    };
+    if !gpu.gpu().adapter().name.to_lowercase().contains("llvmpipe") {
+        return;
+    }
+    let cpu = CpuBackend::new();
+    let (q, r) = long_bound_case(&mut Rng::new(3000));
+    let opts = DtwOptions::new().cost(FrameCost::Quaternion).band(400);
+    let gl = gpu
+        .lower_bounds(&q, &gpu.upload(&r).unwrap(), &opts)
+        .unwrap();
+    let cl = cpu
+        .lower_bounds(&q, &cpu.upload(&r).unwrap(), &opts)
+        .unwrap();
+    let wrong = gl
+        .iter()
+        .zip(&cl)
+        .filter(|(g, c)| !close(**g, **c, 1e-4, 1e-6))
+        .count();
+    assert!(wrong > 0, "lavapipe finished every long bound?");
+}

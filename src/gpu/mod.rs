@@ -132,7 +132,9 @@ impl Backend for GpuBackend {
     ) -> Result<Vec<f32>> {
         self.check_owner(refs)?;
         check_dtw_inputs(queries, refs)?;
-        dtw::matrix(&self.gpu, TileKernel::Bounds, queries, refs, opts)
+        let mut lbs = dtw::matrix(&self.gpu, TileKernel::Bounds, queries, refs, opts)?;
+        dtw_bounds::patch_long_bounds(&self.gpu, &mut lbs, queries, refs, opts);
+        Ok(lbs)
     }
 
     fn dtw_bounded(
