@@ -43,19 +43,28 @@ pub struct EstimateArgs {
 fn parse_method(s: &str) -> Result<Method, String> {
     Method::parse(s).ok_or_else(|| format!("unknown method {s:?}: mousas, flat or joerg2012"))
 }
+/// One segment of `--json` (README, "estimate --json").
 #[derive(Serialize)]
 struct SegmentOut {
+    /// First and last input frame (inclusive).
     start: usize,
     end: usize,
+    /// "active" or "passive" (the paper's method; `null` for flat and joerg2012).
     phase: Option<&'static str>,
+    /// The phase decision's lead over the other phase, in the decision's own units.
     phase_margin: Option<f32>,
+    /// Active segments: the gesture type (the retrieved segment's).
     gesture: Option<String>,
+    /// The type scorer's lead of its best type over the runner-up.
     gesture_margin: Option<f32>,
     runner_up: Option<String>,
+    /// The best library segment: its source file, frames (inclusive), label and phase.
     library_source: Option<String>,
     library_frames: Option<(u32, u32)>,
     library_label: Option<String>,
     library_phase: Option<&'static str>,
+    /// Its distance to the input segment: mousas and flat the DTW of Eq. 10 (divided by
+    /// the input's frames), joerg2012 its weighted multi-trajectory cost.
     dtw_distance: Option<f32>,
 }
 
