@@ -145,6 +145,36 @@ fn top_k_is_exact_when_chunked() {
     topk_case(&small, 3, 2, 400);
 }
 
+/// GPU lower bounds of `q` against the resident `gr` equal the CPU mirror's (1e-4
+/// relative) and never exceed the DTW cost.
+fn check_bounds(
+    seed: u64,
+    opts: &DtwOptions,
+    gpu: &GpuBackend,
+    gr: &<GpuBackend as Backend>::Refs,
+    cpu: &CpuBackend,
+    cr: &<CpuBackend as Backend>::Refs,
+    q: &Trajectories,
+) {
+    let gl = gpu.lower_bounds(q, gr, opts).unwrap();
+    let cl = cpu.lower_bounds(q, cr, opts).unwrap();
+    let d = cpu.dtw(q, cr, Pairs::Matrix, opts).unwrap();
+    for k in 0..gl.len() {
+        assert!(
+            close(gl[k], cl[k], 1e-4, 1e-6),
+            "seed {seed} {opts:?} pair {k}: gpu {} cpu {}",
+            gl[k],
+            cl[k]
+        );
+        assert!(
+            gl[k] <= d[k] * (1.0 + 1e-5),
+            "seed {seed} {opts:?} pair {k}: bound {} > dtw {}",
+            gl[k],
+            d[k]
+        );
+    }
+}
+
 #[test]
 fn lower_bounds_match_cpu_and_bound_dtw() {
     let Some(gpu) = test_backend() else { return };
@@ -159,23 +189,7 @@ fn lower_bounds_match_cpu_and_bound_dtw() {
             DtwOptions::new().cost(FrameCost::Quaternion).band(3),
             DtwOptions::new().band(8),
         ] {
-            let gl = gpu.lower_bounds(&q, &gr, &opts).unwrap();
-            let cl = cpu.lower_bounds(&q, &cr, &opts).unwrap();
-            let d = cpu.dtw(&q, &cr, Pairs::Matrix, &opts).unwrap();
-            for k in 0..gl.len() {
-                assert!(
-                    close(gl[k], cl[k], 1e-4, 1e-6),
-                    "seed {seed} {opts:?} pair {k}: gpu {} cpu {}",
-                    gl[k],
-                    cl[k]
-                );
-                assert!(
-                    gl[k] <= d[k] * (1.0 + 1e-5),
-                    "seed {seed} {opts:?} pair {k}: bound {} > dtw {}",
-                    gl[k],
-                    d[k]
-                );
-            }
+            check_bounds(seed, &opts, &gpu, &gr, &cpu, &cr, &q);
         }
     }
 }
@@ -203,23 +217,7 @@ fn lower_bounds_of_long_banded_pairs_match_cpu() {
         DtwOptions::new().band(1000),
         DtwOptions::new().cost(FrameCost::Quaternion),
     ] {
-        let gl = gpu.lower_bounds(&q, &gr, &opts).unwrap();
-        let cl = cpu.lower_bounds(&q, &cr, &opts).unwrap();
-        let d = cpu.dtw(&q, &cr, Pairs::Matrix, &opts).unwrap();
-        for k in 0..gl.len() {
-            assert!(
-                close(gl[k], cl[k], 1e-4, 1e-6),
-                "seed {seed} {opts:?} pair {k}: gpu {} cpu {}",
-                gl[k],
-                cl[k]
-            );
-            assert!(
-                gl[k] <= d[k] * (1.0 + 1e-5),
-                "seed {seed} {opts:?} pair {k}: bound {} > dtw {}",
-                gl[k],
-                d[k]
-            );
-        }
+        check_bounds(seed, &opts, &gpu, &gr, &cpu, &cr, &q);
     }
 }
 
