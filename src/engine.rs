@@ -500,6 +500,17 @@ pub struct PruneStats {
     pub rounds: u32,
 }
 
+impl PruneStats {
+    /// Adds another search's counts to these.
+    pub fn add(&mut self, other: &PruneStats) {
+        self.pairs += other.pairs;
+        self.pruned_by_bound += other.pruned_by_bound;
+        self.abandoned += other.abandoned;
+        self.completed += other.completed;
+        self.rounds += other.rounds;
+    }
+}
+
 /// The k nearest references of every query, nearest first (ties by reference index).
 #[derive(Clone, Debug, PartialEq)]
 pub struct TopK {

@@ -404,11 +404,7 @@ fn bench_topk(
     let mut answers = Vec::new();
     for i in 0..queries.len() {
         let r = b.top_k(&one(i)?, resident, k, opts)?;
-        stats.pairs += r.stats.pairs;
-        stats.pruned_by_bound += r.stats.pruned_by_bound;
-        stats.abandoned += r.stats.abandoned;
-        stats.completed += r.stats.completed;
-        stats.rounds += r.stats.rounds;
+        stats.add(&r.stats);
         answers.push(r.neighbors);
     }
     let s = t.elapsed().as_secs_f64();
@@ -421,23 +417,18 @@ fn bench_topk(
     let c = cells(queries, refs);
     let pairs = (queries.len() * resident.len()) as u64;
     Ok(Row {
-        backend: b.name(),
-        workload: "top-k on a, pruned",
-        queries: queries.len(),
-        references: refs.len(),
-        pairs,
-        cells: c,
-        seconds_median: s,
-        seconds_best: s,
-        repeats: 1,
-        cells_per_s: c as f64 / s,
-        pairs_per_s: pairs as f64 / s,
-        upload_seconds: None,
-        cells_per_s_with_upload: None,
-        cpu_seconds: None,
         queries_per_s: Some(queries.len() as f64 / s),
         prune: Some(stats),
         matches_exhaustive: Some(exact),
+        ..one_shot(
+            b.name(),
+            "top-k on a, pruned",
+            queries.len(),
+            refs.len(),
+            pairs,
+            c,
+            s,
+        )
     })
 }
 

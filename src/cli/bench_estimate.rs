@@ -701,7 +701,7 @@ impl BackendTimes {
             e.calls += k.calls;
             e.seconds += k.seconds;
         }
-        add_prune(&mut self.top_k, &other.top_k);
+        self.top_k.add(&other.top_k);
     }
 
     /// The mean of `passes` passes' worth of these totals.
@@ -724,14 +724,6 @@ impl BackendTimes {
     fn seconds(&self) -> f64 {
         self.kernels.values().map(|k| k.seconds).sum()
     }
-}
-
-fn add_prune(a: &mut PruneStats, b: &PruneStats) {
-    a.pairs += b.pairs;
-    a.pruned_by_bound += b.pruned_by_bound;
-    a.abandoned += b.abandoned;
-    a.completed += b.completed;
-    a.rounds += b.rounds;
 }
 
 /// A backend that passes every call through and records its wall time, so a pass's time
@@ -849,7 +841,7 @@ impl<B: Backend> Backend for Timed<B> {
     ) -> fmgpu::engine::Result<TopK> {
         let out = self.time("top_k", || self.inner.top_k(queries, refs, k, opts))?;
         let mut times = self.times.lock().unwrap_or_else(|p| p.into_inner());
-        add_prune(&mut times.top_k, &out.stats);
+        times.top_k.add(&out.stats);
         drop(times);
         Ok(out)
     }
