@@ -607,7 +607,21 @@ pub trait Backend: Send + Sync {
         k: usize,
         opts: &DtwOptions,
     ) -> Result<TopK> {
-        top_k_by_rounds(self, queries, refs, k, opts)
+        top_k_by_rounds(self, queries, refs, k, opts, None)
+    }
+
+    /// [`Backend::top_k`] over the pairs `allowed(query, reference)` keeps: a set uploaded
+    /// once serves every fold of a cross-validation, each query skipping its fold's
+    /// held-out references. Pairs left out count as pruned.
+    fn top_k_where(
+        &self,
+        queries: &Trajectories,
+        refs: &Self::Refs,
+        k: usize,
+        opts: &DtwOptions,
+        allowed: &(dyn Fn(usize, usize) -> bool + Sync),
+    ) -> Result<TopK> {
+        top_k_by_rounds(self, queries, refs, k, opts, Some(allowed))
     }
 }
 
@@ -669,6 +683,7 @@ fn top_k_by_rounds<B: Backend + ?Sized>(
     refs: &B::Refs,
     k: usize,
     opts: &DtwOptions,
+    allowed: Option<&(dyn Fn(usize, usize) -> bool + Sync)>,
 ) -> Result<TopK> {
     let nq = queries.len();
     let nr = refs.len();
@@ -690,7 +705,9 @@ fn top_k_by_rounds<B: Backend + ?Sized>(
     let orders: Vec<Vec<u32>> = (0..nq)
         .map(|q| {
             let row = &lbs[q * nr..(q + 1) * nr];
-            let mut o: Vec<u32> = (0..nr as u32).collect();
+            let mut o: Vec<u32> = (0..nr as u32)
+                .filter(|&r| allowed.is_none_or(|a| a(q, r as usize)))
+                .collect();
             o.sort_by(|&a, &b| row[a as usize].total_cmp(&row[b as usize]).then(a.cmp(&b)));
             o
         })
@@ -703,6 +720,7 @@ fn top_k_by_rounds<B: Backend + ?Sized>(
         .collect();
     let mut next = vec![0usize; nq];
     let mut done = vec![false; nq];
+    let candidates: Vec<usize> = orders.iter().map(Vec::len).collect();
     let mut batch = k.max(16);
     loop {
         let mut pairs = Vec::new();
@@ -715,19 +733,19 @@ fn top_k_by_rounds<B: Backend + ?Sized>(
             thresholds[q] = thr;
             let n = queries.frames_of(q);
             let mut taken = 0;
-            while next[q] < nr && taken < batch {
+            while next[q] < candidates[q] && taken < batch {
                 let r = orders[q][next[q]];
                 let lb = lbs[q * nr + r as usize];
                 if lb > thr * bound_margin(n, refs.frames_of(r as usize)) {
                     // Sorted by bound: every later candidate is rejected too.
-                    next[q] = nr;
+                    next[q] = candidates[q];
                     break;
                 }
                 pairs.push((q as u32, r));
                 next[q] += 1;
                 taken += 1;
             }
-            if next[q] >= nr && taken == 0 {
+            if next[q] >= candidates[q] && taken == 0 {
                 done[q] = true;
             }
         }

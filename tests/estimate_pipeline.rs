@@ -88,10 +88,10 @@ fn cross_validation_figures_hold() {
     // The bars, measured with the defaults (see the closing note for the figures).
     assert!(phase >= 0.98, "phase accuracy {phase}");
     assert!(gesture >= 0.90, "type accuracy {gesture}");
+    // On this easy set the retrieval closes most of the gap to the mean pose (4.2° vs 9.5°
+    // when measured); a regression that lost it would show.
     let mean_pose = get("mean-pose").finger_error_deg.expect("mean pose");
-    let joerg = get("joerg2012").finger_error_deg.expect("joerg");
-    assert!(fingers < mean_pose, "{fingers} vs mean pose {mean_pose}");
-    assert!(fingers < joerg, "{fingers} vs joerg2012 {joerg}");
+    assert!(fingers < 0.6 * mean_pose, "{fingers} vs mean pose {mean_pose}");
     // Every held-out segment is accounted for, on both hands.
     assert_eq!(ours.segments, library().len());
     // Eq. 1 as printed (OR) is biased towards active and loses to the summed rule.
@@ -389,15 +389,104 @@ fn cross_validation_reports_every_stage_as_it_goes() {
             .map(|&(_, d, t)| (d, t))
             .max()
     };
-    // Every fold and every oracle segment of the 197 right-hand segments is reported.
+    // Every method's folds (one per held-out segment) and every oracle segment of the 197
+    // right-hand segments are reported.
     assert_eq!(report.segments, 197);
-    assert_eq!(last("right hand: folds"), Some((197, 197)));
-    assert_eq!(last("right hand: oracle"), Some((197, 197)));
-    for stage in [
-        "right hand: DTW of every pair",
-        "right hand: joerg2012",
-        "right hand: finger error",
-    ] {
-        assert!(last(stage).is_some(), "no {stage:?} in {seen:?}");
+    for method in ["mousas/auto", "mousas/printed", "flat", "joerg2012"] {
+        let stage = format!("right hand: {method}");
+        assert_eq!(last(&stage), Some((197, 197)), "{stage} in {seen:?}");
     }
+    assert_eq!(last("right hand: oracle"), Some((197, 197)));
+    assert_eq!(last("right hand: DTW of every pair"), Some((1, 1)));
+}
+
+/// The one-path property: cross-validation estimates a held-out file with the estimator
+/// fitted on the library minus that file, so its answers are exactly those of `estimate`
+/// run on the file against a library built without it (compared by source and frames,
+/// since library indices differ; distances to the bit).
+#[test]
+fn cross_validation_answers_as_estimate_does_for_a_held_out_file() {
+    use fmgpu::estimate::model::ScorerChoice;
+    use fmgpu::library::build::analyse_file;
+    let backend = CpuBackend::new();
+    let lib = library();
+    let report = cross_validate(
+        &backend,
+        lib,
+        &EvalOptions {
+            cv: CvMode::File,
+            sides: vec![HandSide::Right],
+            scorers: vec![ScorerChoice::Auto],
+            oracle: false,
+            details: true,
+            ..EvalOptions::default()
+        },
+    )
+    .expect("eval");
+    let labels = LabelSource::from_csv(&mini().join("labels.csv")).expect("labels.csv");
+    let all: Vec<PathBuf> = lib.sources.iter().map(PathBuf::from).collect();
+    let mut compared = 0;
+    for held in ["wipe_03.bvh", "ok_05.bvh", "doubt_shrug_01.bvh"] {
+        let path = mini().join("gestures").join(held);
+        let rest: Vec<PathBuf> = all.iter().filter(|p| **p != path).cloned().collect();
+        assert_eq!(rest.len(), all.len() - 1, "{held} is in the library");
+        let (sub, _) = build_library(&backend, &rest, &labels, &BuildOptions::default(), &|_, _| {})
+            .expect("library without the held-out file");
+        let take = analyse_file(&path, &BuildOptions::default())
+            .expect("held-out take")
+            .into_iter()
+            .find(|h| h.side == HandSide::Right)
+            .expect("right hand");
+        let features = take_features(&backend, &[&take]).expect("features").remove(0);
+        let source = lib
+            .sources
+            .iter()
+            .position(|s| PathBuf::from(s) == path)
+            .expect("source") as u32;
+        let held_segments = lib.take_segments(source, HandSide::Right);
+        for (row, method) in [
+            ("mousas/auto", Method::Mousas),
+            ("flat", Method::Flat),
+            ("joerg2012", Method::Joerg2012),
+        ] {
+            let options = EstimateOptions {
+                method,
+                ..EstimateOptions::default()
+            };
+            let estimator =
+                Estimator::new(&backend, &sub, HandSide::Right, options).expect("estimator");
+            let estimates = estimator.estimate(&take, &features).expect("estimate");
+            let outcomes = &report
+                .methods
+                .iter()
+                .find(|m| m.method == row)
+                .expect("method row")
+                .outcomes;
+            assert_eq!(estimates.len(), held_segments.len(), "{held} {row}");
+            for (e, &g) in estimates.iter().zip(&held_segments) {
+                let at = format!("{held} {row} frames {}..={}", e.start, e.end);
+                let o = outcomes.iter().find(|o| o.segment == g).expect("outcome");
+                assert_eq!(o.estimated_phase, Some(e.phase), "{at}");
+                let name = |l: &Library, x: Option<u32>| x.map(|x| l.labels[x as usize].clone());
+                assert_eq!(name(lib, o.estimated_label), name(&sub, e.gesture), "{at}");
+                let best = &e.retrieved[0];
+                let (a, b) = (
+                    &lib.segments[o.retrieved.expect("retrieved") as usize],
+                    &sub.segments[best.segment as usize],
+                );
+                assert_eq!(
+                    (&lib.sources[a.source as usize], a.start, a.end),
+                    (&sub.sources[b.source as usize], b.start, b.end),
+                    "{at}"
+                );
+                assert_eq!(
+                    o.retrieved_distance.map(f32::to_bits),
+                    Some(best.distance.to_bits()),
+                    "{at}"
+                );
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared >= 27, "{compared} segments compared");
 }

@@ -46,7 +46,14 @@ fn sample_library(n: usize, seed: u64) -> Library {
     let mut rng = Rng::new(seed);
     let mut lib = Library::new(BuildInfo {
         tool_version: "test".into(),
-        analysis: serde_json::json!({"smoothing": 0.05}),
+        // Not the defaults, so a round trip that lost them would show.
+        analysis: fmgpu::motion::analysis::AnalysisOptions {
+            segment: fmgpu::motion::SegmentOptions {
+                smoothing_s: 0.08,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
     });
     let sources = [lib.intern_source("a.bvh"), lib.intern_source("dir/b.bvh")];
     let labels = [lib.intern_label("ok"), lib.intern_label("wipe")];

@@ -20,7 +20,7 @@ use fmgpu::library::build::{
 };
 use fmgpu::library::Library;
 use fmgpu::mocap::hand::HandSide;
-use fmgpu::motion::analysis::{take_features, AnalysisOptions, HandTake};
+use fmgpu::motion::analysis::{take_features, HandTake};
 use fmgpu::motion::Phase;
 use fmgpu::rng::Rng;
 
@@ -590,7 +590,7 @@ impl<'a> MethodBench<'a> {
     ) -> anyhow::Result<(f64, BackendTimes, Vec<Vec<SegmentEstimate>>)> {
         if let Some(q) = queries
             .iter()
-            .find(|q| !self.estimators.iter().any(|e| e.side == q.side))
+            .find(|q| !self.estimators.iter().any(|e| e.side() == q.side))
         {
             bail!("no estimator for the {} hand", q.side);
         }
@@ -599,7 +599,7 @@ impl<'a> MethodBench<'a> {
         let mut out = vec![Vec::new(); queries.len()];
         for e in &self.estimators {
             let mine: Vec<usize> = (0..queries.len())
-                .filter(|&i| queries[i].side == e.side)
+                .filter(|&i| queries[i].side == e.side())
                 .collect();
             let per_call = if self.batch == 0 {
                 mine.len().max(1)
@@ -961,10 +961,8 @@ pub fn run(globals: &Globals, args: &EstimateBenchArgs) -> anyhow::Result<()> {
     let mut grower = (sizes.load_segments > 0).then_some(grower);
 
     // Inputs are analysed with the settings the library records, as `fmgpu estimate` does.
-    let analysis: AnalysisOptions = serde_json::from_value(library.build.analysis.clone())
-        .context("the library's analysis settings")?;
     let query_options = BuildOptions {
-        analysis,
+        analysis: library.build.analysis,
         ..options.clone()
     };
     let query_seed = args.seed.wrapping_add(1);

@@ -2,7 +2,8 @@
 //! label sources, and the progress bar.
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use fmgpu::estimate::model::{ModelOptions, PassiveContext, PhaseChoice, ScorerChoice};
+use fmgpu::estimate::candidates::PassiveContext;
+use fmgpu::estimate::model::{ModelOptions, PhaseChoice, ScorerChoice};
 use fmgpu::library::build::LabelSource;
 use fmgpu::mocap::hand::HandSide;
 use indicatif::{ProgressBar, ProgressStyle};

@@ -9,8 +9,7 @@ use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
 use fmgpu::library::Library;
 use fmgpu::mocap::find_hands;
 use fmgpu::mocap::read_bvh;
-use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions};
-use fmgpu::motion::Phase;
+use fmgpu::motion::analysis::{analyze_hand, take_features};
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -78,8 +77,7 @@ struct HandOut {
 
 pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
     let library = Library::load(&args.library)?;
-    let analysis: AnalysisOptions = serde_json::from_value(library.build.analysis.clone())
-        .with_context(|| format!("{}: unreadable analysis settings", args.library.display()))?;
+    let analysis = library.build.analysis;
     let bvh = read_bvh(&args.input)?;
     let hands = find_hands(&bvh.skeleton, args.hand_map.as_deref())
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.input.display()))?;
@@ -113,17 +111,12 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
                 let d = e.decision.as_ref();
                 let g = d.and_then(|d| d.gesture);
                 let name = |l: u32| library.labels.get(l as usize).cloned();
-                // The retrieved segment's type is the answer (it lies in the shortlist).
-                let gesture = match d.map(|d| d.phase.phase) {
-                    Some(Phase::Active) => seg.and_then(|s| s.label).or(g.map(|g| g.label)),
-                    _ => None,
-                };
                 SegmentOut {
                     start: e.start,
                     end: e.end,
-                    phase: d.map(|d| d.phase.phase.name()),
+                    phase: d.map(|_| e.phase.name()),
                     phase_margin: d.map(|d| d.phase.margin),
-                    gesture: gesture.and_then(name),
+                    gesture: e.gesture.and_then(name),
                     gesture_margin: g.map(|g| g.margin),
                     runner_up: g.and_then(|g| g.runner_up).and_then(name),
                     library_source: seg.map(|s| library.sources[s.source as usize].clone()),

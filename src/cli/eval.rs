@@ -102,7 +102,14 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
     if let Some(truth) = &args.truth {
-        let rows = cross_set_report(&backend, &library, &args.test, truth, &options)?;
+        let rows = cross_set_report(
+            &backend,
+            &library,
+            &args.test,
+            truth,
+            args.hand_map.as_deref(),
+            &options,
+        )?;
         result.cross_set = Some(rows);
     }
     if args.json {
@@ -137,14 +144,17 @@ fn cross_set_report<B: fmgpu::engine::Backend>(
     library: &fmgpu::library::Library,
     inputs: &[PathBuf],
     truth: &Path,
+    hand_map: Option<&Path>,
     options: &EvalOptions,
 ) -> anyhow::Result<Vec<CrossSetRow>> {
     let manifest = Manifest::load(truth).with_context(|| format!("reading {}", truth.display()))?;
     let files = collect_inputs(inputs)?;
     let dir = truth.parent().unwrap_or(Path::new(""));
+    // The test takes are analysed as the library was, with the same hand map.
     let build = BuildOptions {
+        analysis: library.build.analysis,
+        hand_map: hand_map.map(Path::to_path_buf),
         sides: options.sides.clone(),
-        ..Default::default()
     };
     let mut takes = Vec::new();
     for path in &files {

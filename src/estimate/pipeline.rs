@@ -1,6 +1,9 @@
-//! The estimator for new inputs: one hand of a library fitted once, its candidate sets
-//! resident on the backend, and per input take the decisions, the retrieval and the
-//! input-aligned finger motion of every segment.
+//! The one estimation path. A [`HandIndex`] holds one hand of a library resident on the
+//! backend; an [`Estimator`] is the method fitted on the segments of that hand it may use —
+//! all of them for a user, the library minus the held-out items in cross-validation — and
+//! [`estimate_folds`] estimates input takes under one or many such fits at once: phase and
+//! type decisions, retrieval, and the input-aligned finger motion of every segment.
+//! `estimate`, `synth`, `eval` and `bench` all call it.
 //!
 //! ```no_run
 //! use fmgpu::engine::{AnyBackend, BackendChoice};
@@ -8,12 +11,10 @@
 //! use fmgpu::gpu::GpuOptions;
 //! use fmgpu::library::Library;
 //! use fmgpu::mocap::{find_hands, read_bvh, HandSide};
-//! use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions};
+//! use fmgpu::motion::analysis::{analyze_hand, take_features};
 //!
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! let library = Library::load("gestures.fmlib".as_ref())?;
-//! // Inputs are analysed with the settings the library was built with.
-//! let analysis: AnalysisOptions = serde_json::from_value(library.build.analysis.clone())?;
 //! let (backend, _warning) = AnyBackend::open(BackendChoice::Auto, &GpuOptions::from_env()?)?;
 //! // Fit once per hand, then estimate as many takes as you like, several per call.
 //! let estimator = Estimator::new(&backend, &library, HandSide::Right, EstimateOptions::default())?;
@@ -22,7 +23,8 @@
 //!     let bvh = read_bvh(path.as_ref())?;
 //!     let hands = find_hands(&bvh.skeleton, None)?;
 //!     if let Some(map) = hands.get(HandSide::Right) {
-//!         takes.push(analyze_hand(&bvh, map, &analysis)?);
+//!         // Inputs are analysed with the settings the library was built with.
+//!         takes.push(analyze_hand(&bvh, map, &library.build.analysis)?);
 //!     }
 //! }
 //! let refs: Vec<_> = takes.iter().collect();
@@ -32,8 +34,9 @@
 //!     for e in &estimates {
 //!         let best = &e.retrieved[0];
 //!         println!(
-//!             "frames {}..={}: library segment {} ({:?}), DTW {:.3}",
-//!             e.start, e.end, best.segment, library.label_of(best.segment as usize), best.distance
+//!             "frames {}..={}: {} {:?}, library segment {}, DTW {:.3}",
+//!             e.start, e.end, e.phase.name(), e.gesture.map(|g| &library.labels[g as usize]),
+//!             best.segment, best.distance
 //!         );
 //!         // The retrieved finger motion mapped onto the input's frames: frames × joints
 //!         // local rotations, in the layout of the retrieved segment's hand.
@@ -45,15 +48,13 @@
 //! # Ok(())
 //! # }
 //! ```
+use super::candidates::{adjacent_passives, contexts as contexts_of, Context, Group};
 use super::joerg::{self, JoergWeights};
-use super::model::{
-    adjacent_passives, contexts as contexts_of, Decision, Group, Model, ModelOptions,
-    PassiveContext,
-};
+use super::model::{spread_sample, Decision, Model, ModelOptions};
 use super::retrieve::{
     align, blended_fingers, pairwise_matrix, AlignedRetrieval, ResidentSet, RetrievalSpace,
 };
-use crate::engine::{Backend, EngineError, Neighbor, SegmentFeatures, Trajectories};
+use crate::engine::{select_top_k, Backend, EngineError, Neighbor, SegmentFeatures, Trajectories};
 use crate::library::{Library, LibraryError};
 use crate::mocap::hand::HandSide;
 use crate::motion::analysis::HandTake;
@@ -62,7 +63,7 @@ use crate::motion::Phase;
 use glam::Quat;
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// Which estimation method runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -129,48 +130,60 @@ pub enum EstimateError {
     Engine(#[from] EngineError),
     #[error(transparent)]
     Library(#[from] LibraryError),
-    #[error("the input's {0} hand has no wrist trajectory to estimate from")]
-    NoInput(HandSide),
     #[error("{features} feature rows given for a take of {segments} segments (compute them with motion::analysis::take_features)")]
     FeatureCount { features: usize, segments: usize },
+    #[error("estimators estimated together must share one hand index and one set of options")]
+    MixedFolds,
+    #[error("the estimator's retrieval space (position weight {estimator}) differs from its hand index's ({index})")]
+    SpaceMismatch { estimator: f32, index: f32 },
 }
 
 /// What was estimated for one segment of the input.
 #[derive(Clone, Debug, Serialize)]
 pub struct SegmentEstimate {
+    /// First and last input frame (inclusive).
     pub start: usize,
     pub end: usize,
+    /// The phase reported: the phase decision's (the paper's method), else the retrieved
+    /// segment's.
+    pub phase: Phase,
+    /// The gesture type reported for an active segment (index into the library's labels):
+    /// the retrieved segment's when it is an active, labelled one (with a type shortlist the
+    /// retrieval settles the type), else the type decision's.
+    pub gesture: Option<u32>,
+    /// The paper's method only: the phase and type decisions.
     pub decision: Option<Decision>,
     /// The retrieved library segments, best first, with blend weights and frame maps.
     #[serde(skip)]
     pub retrieved: Vec<AlignedRetrieval>,
 }
 
-/// Per input segment: the decision (the paper's method only) and the retrieved segments.
-type Retrieved = (Vec<Option<Decision>>, Vec<Vec<Neighbor>>);
-
-/// One hand of a library, ready to estimate inputs.
-pub struct Estimator<'a, B: Backend> {
+/// One hand of a library resident on the backend: what every fit of that hand shares (its
+/// retrieval trajectories, the candidate groups' sets, the Jörg trajectory sets), uploaded
+/// once however many folds a cross-validation fits.
+pub struct HandIndex<'a, B: Backend> {
     backend: &'a B,
     library: &'a Library,
-    pub side: HandSide,
-    pub options: EstimateOptions,
-    pub model: Option<Model>,
-    pub joerg: Option<JoergWeights>,
-    /// Every segment of this hand (flat retrieval, alignment).
+    side: HandSide,
+    /// Every segment of this hand (sorted library indices), resident in the retrieval
+    /// space: flat retrieval, take-coherent passives and alignment search it.
     all: ResidentSet<B>,
-    /// The candidate groups (mousas), uploaded when first searched.
+    /// The candidate groups over every segment of the hand, uploaded when first searched.
     groups: Mutex<BTreeMap<Group, Arc<ResidentSet<B>>>>,
-    /// The four Jörg trajectory sets of every segment of this hand.
-    joerg_sets: Option<[B::Refs; 4]>,
+    /// The four Jörg trajectory sets of every segment of the hand, uploaded when first used.
+    joerg_sets: OnceLock<[B::Refs; 4]>,
+    /// All-pairs distances of the Jörg kinds among the hand's segments (`n × n` each, row =
+    /// query), when [`HandIndex::precompute_pairs`] computed them for many fits.
+    joerg_pairs: OnceLock<[Vec<f32>; 4]>,
 }
 
-impl<'a, B: Backend> Estimator<'a, B> {
+impl<'a, B: Backend> HandIndex<'a, B> {
+    /// Uploads one hand of `library` in the retrieval space of `position_weight`.
     pub fn new(
         backend: &'a B,
         library: &'a Library,
         side: HandSide,
-        options: EstimateOptions,
+        position_weight: f32,
     ) -> Result<Self, EstimateError> {
         let members: Vec<u32> = (0..library.len() as u32)
             .filter(|&i| library.segments[i as usize].side == side)
@@ -178,42 +191,226 @@ impl<'a, B: Backend> Estimator<'a, B> {
         if members.is_empty() {
             return Err(super::model::ModelError::NoSegments { side }.into());
         }
-        let space = RetrievalSpace::for_hand(library, &members, options.position_weight);
-        let all = ResidentSet::upload(backend, library, &members, space)?;
-        let mut estimator = Estimator {
+        let space = RetrievalSpace::for_hand(library, &members, position_weight);
+        Ok(HandIndex {
             backend,
             library,
             side,
+            all: ResidentSet::upload(backend, library, &members, space)?,
+            groups: Mutex::new(BTreeMap::new()),
+            joerg_sets: OnceLock::new(),
+            joerg_pairs: OnceLock::new(),
+        })
+    }
+
+    pub fn side(&self) -> HandSide {
+        self.side
+    }
+
+    pub fn library(&self) -> &'a Library {
+        self.library
+    }
+
+    pub fn backend(&self) -> &'a B {
+        self.backend
+    }
+
+    /// Every segment of this hand (sorted library indices).
+    pub fn members(&self) -> &[u32] {
+        &self.all.members
+    }
+
+    pub fn space(&self) -> RetrievalSpace {
+        self.all.space
+    }
+
+    /// Every segment of the hand, resident in the retrieval space.
+    pub fn resident(&self) -> &ResidentSet<B> {
+        &self.all
+    }
+
+    /// The position of library segment `segment` among [`HandIndex::members`].
+    fn position(&self, segment: u32) -> Option<usize> {
+        self.all.members.binary_search(&segment).ok()
+    }
+
+    /// The resident set of a group (every segment of the hand in it), uploaded on first use.
+    fn group_set(&self, group: Group) -> Result<Arc<ResidentSet<B>>, EstimateError> {
+        let mut sets = self.groups.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(s) = sets.get(&group) {
+            return Ok(Arc::clone(s));
+        }
+        let members: Vec<u32> = self
+            .all
+            .members
+            .iter()
+            .copied()
+            .filter(|&i| {
+                group.contains(&self.library.segments[i as usize], self.library.role(i as usize))
+            })
+            .collect();
+        let set = Arc::new(ResidentSet::upload(
+            self.backend,
+            self.library,
+            &members,
+            self.all.space,
+        )?);
+        sets.insert(group, Arc::clone(&set));
+        Ok(set)
+    }
+
+    /// The Jörg trajectory sets of every member, uploaded on first use.
+    fn joerg_sets(&self) -> Result<&[B::Refs; 4], EstimateError> {
+        if let Some(s) = self.joerg_sets.get() {
+            return Ok(s);
+        }
+        let sets = joerg::library_sets(self.library, &self.all.members)?;
+        let [a, b, c, d] = sets;
+        let uploaded = [
+            self.backend.upload(&a)?,
+            self.backend.upload(&b)?,
+            self.backend.upload(&c)?,
+            self.backend.upload(&d)?,
+        ];
+        // Another thread may have won the race; either upload is the same data.
+        Ok(self.joerg_sets.get_or_init(|| uploaded))
+    }
+
+    /// Computes the all-pairs Jörg distances among every member once, so that the many fits
+    /// of a cross-validation read their samples' matrices instead of warping them again.
+    pub fn precompute_pairs(&self) -> Result<(), EstimateError> {
+        if self.joerg_pairs.get().is_some() {
+            return Ok(());
+        }
+        let sets = joerg::library_sets(self.library, &self.all.members)?;
+        let mut matrices: [Vec<f32>; 4] = Default::default();
+        for (kind, m) in matrices.iter_mut().enumerate() {
+            *m = pairwise_matrix(self.backend, &sets[kind], &joerg::kind_dtw(kind))?;
+        }
+        let _ = self.joerg_pairs.set(matrices);
+        Ok(())
+    }
+
+    /// The four Jörg distance matrices among `sample` (positions in the members), row =
+    /// query: read from the precomputed matrices when there are some, else warped now.
+    fn joerg_matrices(&self, sample: &[usize]) -> Result<[Vec<f32>; 4], EstimateError> {
+        if let Some(full) = self.joerg_pairs.get() {
+            let n = self.all.members.len();
+            return Ok(std::array::from_fn(|k| {
+                let mut m = Vec::with_capacity(sample.len() * sample.len());
+                for &a in sample {
+                    m.extend(sample.iter().map(|&b| full[k][a * n + b]));
+                }
+                m
+            }));
+        }
+        let chosen: Vec<u32> = sample.iter().map(|&i| self.all.members[i]).collect();
+        let sets = joerg::library_sets(self.library, &chosen)?;
+        let mut matrices: [Vec<f32>; 4] = Default::default();
+        for (kind, m) in matrices.iter_mut().enumerate() {
+            *m = pairwise_matrix(self.backend, &sets[kind], &joerg::kind_dtw(kind))?;
+        }
+        Ok(matrices)
+    }
+}
+
+/// The method fitted on the segments of one hand it may use.
+pub struct Estimator<'a, B: Backend> {
+    index: Arc<HandIndex<'a, B>>,
+    pub options: EstimateOptions,
+    /// Library segments of the hand this fit may not use (sorted): the held-out items of a
+    /// cross-validation fold; empty for a user's estimator.
+    excluded: Vec<u32>,
+    pub model: Option<Model>,
+    pub joerg: Option<JoergWeights>,
+}
+
+impl<'a, B: Backend> Estimator<'a, B> {
+    /// Uploads one hand of `library` and fits the method on all of it.
+    pub fn new(
+        backend: &'a B,
+        library: &'a Library,
+        side: HandSide,
+        options: EstimateOptions,
+    ) -> Result<Self, EstimateError> {
+        let index = HandIndex::new(backend, library, side, options.position_weight)?;
+        Self::with_index(Arc::new(index), options, |_| true)
+    }
+
+    /// Fits the method on the segments of `index` that `keep` (on library indices) keeps:
+    /// cross-validation fits each fold this way, with its held-out items left out.
+    pub fn with_index(
+        index: Arc<HandIndex<'a, B>>,
+        options: EstimateOptions,
+        keep: impl Fn(u32) -> bool,
+    ) -> Result<Self, EstimateError> {
+        let index_weight = index.space().position_weight;
+        if index_weight != options.position_weight.max(0.0) {
+            return Err(EstimateError::SpaceMismatch {
+                estimator: options.position_weight,
+                index: index_weight,
+            });
+        }
+        let excluded: Vec<u32> = index
+            .members()
+            .iter()
+            .copied()
+            .filter(|&g| !keep(g))
+            .collect();
+        let mut estimator = Estimator {
+            index,
             options,
+            excluded,
             model: None,
             joerg: None,
-            all,
-            groups: Mutex::new(BTreeMap::new()),
-            joerg_sets: None,
         };
+        let (library, side) = (estimator.index.library, estimator.index.side);
         match options.method {
             Method::Mousas => {
-                estimator.model = Some(Model::fit(library, side, |_| true, &options.model)?);
+                let allowed = |i: usize| estimator.keeps(i as u32);
+                estimator.model = Some(Model::fit(library, side, allowed, &options.model)?);
             }
             Method::Flat => {}
-            Method::Joerg2012 => {
-                let sets = joerg::library_sets(library, &members)?;
-                estimator.joerg = Some(fit_joerg(backend, library, &members, &sets, &options)?);
-                let [a, b, c, d] = sets;
-                estimator.joerg_sets = Some([
-                    backend.upload(&a)?,
-                    backend.upload(&b)?,
-                    backend.upload(&c)?,
-                    backend.upload(&d)?,
-                ]);
-            }
+            Method::Joerg2012 => estimator.joerg = Some(estimator.fit_joerg()?),
         }
         Ok(estimator)
     }
 
-    /// Every segment of this hand in the library.
-    pub fn members(&self) -> &[u32] {
-        &self.all.members
+    pub fn index(&self) -> &Arc<HandIndex<'a, B>> {
+        &self.index
+    }
+
+    pub fn side(&self) -> HandSide {
+        self.index.side
+    }
+
+    /// Whether this fit may use library segment `segment` (of its hand).
+    pub fn keeps(&self, segment: u32) -> bool {
+        self.index.position(segment).is_some() && self.excluded.binary_search(&segment).is_err()
+    }
+
+    /// The segments this fit uses (sorted library indices).
+    pub fn members(&self) -> Vec<u32> {
+        self.index
+            .members()
+            .iter()
+            .copied()
+            .filter(|&g| self.keeps(g))
+            .collect()
+    }
+
+    /// The Jörg weights, fitted once per library (METHOD.md) on a spread sample of the
+    /// segments this fit uses: all pairs among the sample warped for each kind, the
+    /// weights chosen by leave-one-out accuracy.
+    fn fit_joerg(&self) -> Result<JoergWeights, EstimateError> {
+        let kept = self.members();
+        let sample = spread_sample(kept.len(), self.options.joerg_fit_sample);
+        let positions: Vec<usize> = sample
+            .iter()
+            .filter_map(|&i| self.index.position(kept[i]))
+            .collect();
+        let matrices = self.index.joerg_matrices(&positions)?;
+        fit_joerg_on(self.index.library, &kept, &sample, &matrices)
     }
 
     /// Estimates every segment of one hand of an input take (its features computed by
@@ -237,91 +434,191 @@ impl<'a, B: Backend> Estimator<'a, B> {
         &self,
         takes: &[(&HandTake, &[SegmentFeatures])],
     ) -> Result<Vec<Vec<SegmentEstimate>>, EstimateError> {
-        if let Some((take, features)) = takes
-            .iter()
-            .find(|(take, features)| features.len() != take.segments.len())
-        {
-            return Err(EstimateError::FeatureCount {
-                features: features.len(),
-                segments: take.segments.len(),
-            });
-        }
-        let space = self.all.space;
-        let mut queries = Trajectories::new(space.dim()).map_err(EstimateError::Engine)?;
-        let mut starts = Vec::with_capacity(takes.len());
-        for (take, _) in takes {
-            starts.push(queries.len());
-            for s in &take.segments {
-                space.push(&mut queries, take.orientations(s), take.positions(s))?;
-            }
-        }
-        let k = self.options.blend.max(1);
-        let (decisions, retrieved): Retrieved = match self.options.method {
-            Method::Mousas => self.retrieve_mousas(&queries, takes, &starts, k)?,
-            Method::Flat => (
-                vec![None; queries.len()],
-                self.all.nearest(self.backend, &queries, k)?,
-            ),
-            Method::Joerg2012 => {
-                let mut found = Vec::with_capacity(queries.len());
-                for (take, _) in takes {
-                    found.extend(self.retrieve_joerg(take, k)?);
-                }
-                (vec![None; queries.len()], found)
-            }
-        };
-        let aligned = align(self.backend, &self.all, &queries, &retrieved)?;
-        let mut estimates = decisions.into_iter().zip(aligned);
-        Ok(takes
-            .iter()
-            .map(|(take, _)| {
-                take.segments
-                    .iter()
-                    .zip(estimates.by_ref())
-                    .map(|(s, (decision, retrieved))| SegmentEstimate {
-                        start: s.start,
-                        end: s.end,
-                        decision,
-                        retrieved,
-                    })
-                    .collect()
-            })
-            .collect())
+        Ok(estimate_folds(&[(self, takes)])?.pop().unwrap_or_default())
     }
 
-    /// `queries` holds the segments of every take, take `t`'s from `starts[t]` on.
-    fn retrieve_mousas(
+    /// The input-aligned finger motion of one estimated segment, in `layout`.
+    pub fn fingers(
         &self,
-        queries: &Trajectories,
-        takes: &[(&HandTake, &[SegmentFeatures])],
-        starts: &[usize],
-        k: usize,
-    ) -> Result<Retrieved, EstimateError> {
-        let model = self
-            .model
-            .as_ref()
-            .ok_or(EstimateError::NoInput(self.side))?;
-        let decisions: Vec<Decision> = takes
-            .iter()
-            .flat_map(|(_, features)| features.iter().map(|f| model.decide(f)))
-            .collect();
-        // Contexts are per take; their neighbour indices become indices into `queries`.
-        let mut contexts = Vec::with_capacity(decisions.len());
-        for (t, &start) in starts.iter().enumerate() {
-            let end = starts.get(t + 1).copied().unwrap_or(decisions.len());
-            contexts.extend(
-                contexts_of(&decisions[start..end])
-                    .into_iter()
-                    .map(|mut c| {
-                        c.neighbour = c.neighbour.map(|j| j + start);
-                        c
-                    }),
-            );
+        estimate: &SegmentEstimate,
+        layout: &HandLayout,
+    ) -> Result<Vec<Quat>, LibraryError> {
+        blended_fingers(self.index.library, &estimate.retrieved, layout)
+    }
+}
+
+/// Where one query segment comes from: its fit.
+#[derive(Clone, Copy)]
+struct Owner {
+    fold: usize,
+}
+
+/// Estimates takes under several fits of one hand index at once — each take by its own
+/// fit, every backend search batched over all of them — so the folds of a
+/// cross-validation cost a few large searches instead of many small ones. Returns, per
+/// fold, per take, the segment estimates. All fits must share one index and one set of
+/// options.
+pub fn estimate_folds<'a, B: Backend>(
+    folds: &[(&Estimator<'a, B>, &[(&HandTake, &[SegmentFeatures])])],
+) -> Result<Vec<Vec<Vec<SegmentEstimate>>>, EstimateError> {
+    let Some((first, _)) = folds.first() else {
+        return Ok(Vec::new());
+    };
+    if folds
+        .iter()
+        .any(|(e, _)| !Arc::ptr_eq(&e.index, &first.index) || e.options != first.options)
+    {
+        return Err(EstimateError::MixedFolds);
+    }
+    let index = &first.index;
+    let options = first.options;
+    // Every query segment, fold after fold and take after take.
+    let mut queries = Trajectories::new(index.space().dim()).map_err(EstimateError::Engine)?;
+    let mut owners = Vec::new();
+    let mut take_starts = Vec::new();
+    let mut takes: Vec<(&HandTake, &[SegmentFeatures])> = Vec::new();
+    for (f, (_, fold_takes)) in folds.iter().enumerate() {
+        for &(take, features) in fold_takes.iter() {
+            if features.len() != take.segments.len() {
+                return Err(EstimateError::FeatureCount {
+                    features: features.len(),
+                    segments: take.segments.len(),
+                });
+            }
+            take_starts.push(queries.len());
+            for s in &take.segments {
+                index
+                    .space()
+                    .push(&mut queries, take.orientations(s), take.positions(s))?;
+                owners.push(Owner { fold: f });
+            }
+            takes.push((take, features));
         }
-        let searched: Vec<Vec<Group>> = decisions
+    }
+    let search = Search {
+        index,
+        fits: folds.iter().map(|(e, _)| *e).collect(),
+        owners: &owners,
+        queries: &queries,
+        k: options.blend.max(1),
+    };
+    let (decisions, retrieved) = match options.method {
+        Method::Mousas => search.mousas(&takes, &take_starts)?,
+        Method::Flat => (vec![None; queries.len()], search.flat()?),
+        Method::Joerg2012 => (vec![None; queries.len()], search.joerg(&takes, &take_starts)?),
+    };
+    let aligned = align(index.backend, &index.all, &queries, &retrieved)?;
+    let library = index.library;
+    let mut out: Vec<Vec<Vec<SegmentEstimate>>> = folds
+        .iter()
+        .map(|(_, t)| Vec::with_capacity(t.len()))
+        .collect();
+    let mut per_query = decisions.into_iter().zip(aligned);
+    for (t, (take, _)) in takes.iter().enumerate() {
+        let fold = owners[take_starts[t]].fold;
+        let estimates = take
+            .segments
             .iter()
-            .zip(&contexts)
-            .map(|(d, c)| model.groups_for(d, Some(c)))
+            .zip(per_query.by_ref())
+            .map(|(s, (decision, retrieved))| {
+                let best = retrieved
+                    .first()
+                    .map(|r| &library.segments[r.segment as usize]);
+                let phase = decision
+                    .as_ref()
+                    .map(|d| d.phase.phase)
+                    .or(best.map(|b| b.phase))
+                    .unwrap_or(Phase::Passive);
+                let retrieved_type = best
+                    .filter(|b| b.phase == Phase::Active)
+                    .and_then(|b| b.label);
+                let decided_type = decision.as_ref().and_then(|d| d.gesture.map(|g| g.label));
+                let gesture = match phase {
+                    Phase::Active => retrieved_type.or(decided_type),
+                    Phase::Passive => None,
+                };
+                SegmentEstimate {
+                    start: s.start,
+                    end: s.end,
+                    phase,
+                    gesture,
+                    decision,
+                    retrieved,
+                }
+            })
+            .collect();
+        out[fold].push(estimates);
+    }
+    Ok(out)
+}
+
+/// Per query segment: the decision (the paper's method only) and the retrieved segments.
+type Retrieved = (Vec<Option<Decision>>, Vec<Vec<Neighbor>>);
+
+/// One batch of query segments and the fits they are estimated under.
+struct Search<'s, 'a, B: Backend> {
+    index: &'s HandIndex<'a, B>,
+    fits: Vec<&'s Estimator<'a, B>>,
+    owners: &'s [Owner],
+    queries: &'s Trajectories,
+    k: usize,
+}
+
+impl<B: Backend> Search<'_, '_, B> {
+    fn fit(&self, q: usize) -> &Estimator<'_, B> {
+        self.fits[self.owners[q].fold]
+    }
+
+    /// Whether query `q`'s fit may use library segment `segment`.
+    fn allowed(&self, q: usize, segment: u32) -> bool {
+        self.fit(q).keeps(segment)
+    }
+
+    /// The `k` nearest segments of `set` for the queries `wanted`, each within its fit.
+    fn nearest_in(
+        &self,
+        set: &ResidentSet<B>,
+        wanted: &[usize],
+    ) -> Result<Vec<Vec<Neighbor>>, EstimateError> {
+        let sub = subset(self.queries, wanted)?;
+        let allowed = |qi: usize, segment: u32| self.allowed(wanted[qi], segment);
+        Ok(set.nearest_where(self.index.backend, &sub, self.k, &allowed)?)
+    }
+
+    fn flat(&self) -> Result<Vec<Vec<Neighbor>>, EstimateError> {
+        let every: Vec<usize> = (0..self.queries.len()).collect();
+        self.nearest_in(&self.index.all, &every)
+    }
+
+    /// The paper's method: each query decided by its fit's model, then searched within the
+    /// groups its decision and context point to, one batched search per group.
+    fn mousas(
+        &self,
+        takes: &[(&HandTake, &[SegmentFeatures])],
+        take_starts: &[usize],
+    ) -> Result<Retrieved, EstimateError> {
+        let mut models = Vec::with_capacity(self.fits.len());
+        for fit in &self.fits {
+            models.push(fit.model.as_ref().ok_or(super::model::ModelError::NoLabels {
+                side: self.index.side,
+            })?);
+        }
+        let model_of = |q: usize| models[self.owners[q].fold];
+        let features: Vec<&SegmentFeatures> = takes.iter().flat_map(|(_, f)| f.iter()).collect();
+        let decisions: Vec<Decision> = (0..self.queries.len())
+            .map(|q| model_of(q).decide(features[q]))
+            .collect();
+        // Contexts are per take; their neighbour indices become query indices.
+        let mut contexts: Vec<Context> = Vec::with_capacity(decisions.len());
+        for (t, &start) in take_starts.iter().enumerate() {
+            let end = take_starts.get(t + 1).copied().unwrap_or(decisions.len());
+            contexts.extend(contexts_of(&decisions[start..end]).into_iter().map(|mut c| {
+                c.neighbour = c.neighbour.map(|j| j + start);
+                c
+            }));
+        }
+        let searched: Vec<Vec<Group>> = (0..decisions.len())
+            .map(|q| model_of(q).groups_for(&decisions[q], Some(&contexts[q])))
             .collect();
         // One batched search per group; a segment's k nearest over several groups are the
         // k nearest of their merged lists.
@@ -331,36 +628,32 @@ impl<'a, B: Backend> Estimator<'a, B> {
             let wanted: Vec<usize> = (0..decisions.len())
                 .filter(|&q| searched[q].contains(&group))
                 .collect();
-            let set = self.group_set(model, group)?;
-            let sub = subset(queries, &wanted)?;
-            for (q, row) in wanted.iter().zip(set.nearest(self.backend, &sub, k)?) {
+            let set = self.index.group_set(group)?;
+            for (q, row) in wanted.iter().zip(self.nearest_in(&set, &wanted)?) {
                 found[*q].extend(row);
             }
         }
         for row in &mut found {
-            row.sort_by(|a, b| {
-                a.distance
-                    .total_cmp(&b.distance)
-                    .then(a.index.cmp(&b.index))
-            });
+            sort_neighbours(row);
             row.dedup_by_key(|n| n.index);
-            row.truncate(k);
+            row.truncate(self.k);
         }
-        if model.passive_context == PassiveContext::Take {
-            self.take_coherent_passives(queries, &decisions, &contexts, &mut found, k)?;
+        if self.fits[0].options.model.passive_context == super::candidates::PassiveContext::Take
+        {
+            self.take_coherent_passives(&decisions, &contexts, &mut found)?;
         }
         Ok((decisions.into_iter().map(Some).collect(), found))
     }
 
     /// Re-retrieves each passive segment next to a stroke from the library preparations or
-    /// retractions of the strokes retrieved for it (see [`PassiveContext::Take`]).
+    /// retractions of the strokes retrieved for it (see
+    /// [`super::candidates::PassiveContext::Take`]); a segment whose strokes have none keeps
+    /// its group retrieval.
     fn take_coherent_passives(
         &self,
-        queries: &Trajectories,
         decisions: &[Decision],
-        contexts: &[super::model::Context],
+        contexts: &[Context],
         found: &mut [Vec<Neighbor>],
-        k: usize,
     ) -> Result<(), EstimateError> {
         let mut pairs = Vec::new();
         let mut owners = Vec::new();
@@ -372,22 +665,21 @@ impl<'a, B: Backend> Estimator<'a, B> {
                 .neighbour
                 .map(|j| found[j].iter().map(|n| n.index).collect())
                 .unwrap_or_default();
-            for p in adjacent_passives(self.library, &strokes, c, |g| {
-                self.all.members.binary_search(&g).is_ok()
-            }) {
-                let r = self.all.members.binary_search(&p).unwrap_or(0);
-                pairs.push((q as u32, r as u32));
-                owners.push((q, p));
+            for p in adjacent_passives(self.index.library, &strokes, c, |g| self.allowed(q, g)) {
+                if let Some(r) = self.index.position(p) {
+                    pairs.push((q as u32, r as u32));
+                    owners.push((q, p));
+                }
             }
         }
         if pairs.is_empty() {
             return Ok(());
         }
-        let d = self.backend.dtw(
-            queries,
-            &self.all.refs,
+        let d = self.index.backend.dtw(
+            self.queries,
+            &self.index.all.refs,
             crate::engine::Pairs::List(&pairs),
-            &self.all.space.dtw(),
+            &self.index.space().dtw(),
         )?;
         let mut replaced: BTreeMap<usize, Vec<Neighbor>> = BTreeMap::new();
         for ((q, p), distance) in owners.into_iter().zip(d) {
@@ -397,86 +689,76 @@ impl<'a, B: Backend> Estimator<'a, B> {
                 .push(Neighbor { index: p, distance });
         }
         for (q, mut row) in replaced {
-            row.sort_by(|a, b| {
-                a.distance
-                    .total_cmp(&b.distance)
-                    .then(a.index.cmp(&b.index))
-            });
-            row.truncate(k);
+            sort_neighbours(&mut row);
+            row.truncate(self.k);
             found[q] = row;
         }
         Ok(())
     }
 
-    /// The resident set of a group, uploaded on first use.
-    fn group_set(&self, model: &Model, group: Group) -> Result<Arc<ResidentSet<B>>, EstimateError> {
-        let mut sets = self.groups.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(s) = sets.get(&group) {
-            return Ok(Arc::clone(s));
-        }
-        let members = if group == Group::All {
-            &model.all[..]
-        } else {
-            model.members(group)
-        };
-        let set = Arc::new(ResidentSet::upload(
-            self.backend,
-            self.library,
-            members,
-            self.all.space,
-        )?);
-        sets.insert(group, Arc::clone(&set));
-        Ok(set)
-    }
-
-    fn retrieve_joerg(
+    /// The Jörg baseline: the four trajectory distances of every query to every segment of
+    /// the hand (one matrix per kind for the whole batch), each query's candidates within
+    /// its fit by weighted cost, then dynamic programming over each take.
+    fn joerg(
         &self,
-        take: &HandTake,
-        k: usize,
+        takes: &[(&HandTake, &[SegmentFeatures])],
+        take_starts: &[usize],
     ) -> Result<Vec<Vec<Neighbor>>, EstimateError> {
-        let (Some(weights), Some(refs)) = (&self.joerg, &self.joerg_sets) else {
-            return Err(EstimateError::NoInput(self.side));
-        };
+        let refs = self.index.joerg_sets()?;
         let mut sets = joerg::empty_sets()?;
-        for s in &take.segments {
-            joerg::push_segment(
-                &mut sets,
-                take.positions(s),
-                take.orientations(s),
-                take.wrist.fps,
-            )?;
+        for (take, _) in takes {
+            for s in &take.segments {
+                joerg::push_segment(
+                    &mut sets,
+                    take.positions(s),
+                    take.orientations(s),
+                    take.wrist.fps,
+                )?;
+            }
         }
-        let nr = self.all.members.len();
+        let members = self.index.members();
+        let nr = members.len();
         let mut per_kind = Vec::with_capacity(4);
-        for kind in 0..4 {
-            per_kind.push(self.backend.dtw(
-                &sets[kind],
+        for (kind, set) in sets.iter().enumerate() {
+            per_kind.push(self.index.backend.dtw(
+                set,
                 &refs[kind],
                 crate::engine::Pairs::Matrix,
                 &joerg::kind_dtw(kind),
             )?);
         }
-        let data: Vec<Vec<(u32, f32)>> = (0..take.segments.len())
-            .map(|q| {
-                let costs: Vec<f32> = (0..nr)
-                    .map(|r| weights.cost(std::array::from_fn(|k| per_kind[k][q * nr + r])))
-                    .collect();
-                crate::engine::select_top_k(&costs, self.options.joerg_candidates)
-                    .into_iter()
-                    .map(|n| (self.all.members[n.index as usize], n.distance))
-                    .collect()
-            })
-            .collect();
-        let choice = joerg::choose_sequence(&data, weights, |a, b| {
-            finger_jump(self.library, a, b).unwrap_or(0.0)
-        });
-        // The DP picks one segment per input segment; blending takes the next best by
-        // data cost after it.
-        Ok(data
-            .iter()
-            .zip(choice)
-            .map(|(cands, c)| {
-                let mut row: Vec<Neighbor> = Vec::with_capacity(k);
+        let mut out = Vec::with_capacity(self.queries.len());
+        for (t, &start) in take_starts.iter().enumerate() {
+            let end = take_starts.get(t + 1).copied().unwrap_or(self.queries.len());
+            if start == end {
+                continue;
+            }
+            let fit = self.fit(start);
+            let weights = fit.joerg.as_ref().ok_or(super::model::ModelError::NoSegments {
+                side: self.index.side,
+            })?;
+            let candidates: Vec<usize> = (0..nr).filter(|&r| fit.keeps(members[r])).collect();
+            let data: Vec<Vec<(u32, f32)>> = (start..end)
+                .map(|q| {
+                    let costs: Vec<f32> = candidates
+                        .iter()
+                        .map(|&r| {
+                            weights.cost(std::array::from_fn(|k| per_kind[k][q * nr + r]))
+                        })
+                        .collect();
+                    select_top_k(&costs, fit.options.joerg_candidates)
+                        .into_iter()
+                        .map(|n| (members[candidates[n.index as usize]], n.distance))
+                        .collect()
+                })
+                .collect();
+            let choice = joerg::choose_sequence(&data, weights, |a, b| {
+                finger_jump(self.index.library, a, b).unwrap_or(0.0)
+            });
+            // The DP picks one segment per input segment; blending takes the next best by
+            // data cost after it.
+            out.extend(data.iter().zip(choice).map(|(cands, c)| {
+                let mut row: Vec<Neighbor> = Vec::with_capacity(self.k);
                 if let Some(c) = c {
                     let d = cands.iter().find(|x| x.0 == c).map_or(0.0, |x| x.1);
                     row.push(Neighbor {
@@ -485,7 +767,7 @@ impl<'a, B: Backend> Estimator<'a, B> {
                     });
                 }
                 for &(i, d) in cands {
-                    if row.len() >= k {
+                    if row.len() >= self.k {
                         break;
                     }
                     if Some(i) != c {
@@ -496,18 +778,19 @@ impl<'a, B: Backend> Estimator<'a, B> {
                     }
                 }
                 row
-            })
-            .collect())
+            }));
+        }
+        Ok(out)
     }
+}
 
-    /// The input-aligned finger motion of one estimated segment, in `layout`.
-    pub fn fingers(
-        &self,
-        estimate: &SegmentEstimate,
-        layout: &HandLayout,
-    ) -> Result<Vec<Quat>, LibraryError> {
-        blended_fingers(self.library, &estimate.retrieved, layout)
-    }
+/// Nearest first, ties by library index.
+fn sort_neighbours(row: &mut [Neighbor]) {
+    row.sort_by(|a, b| {
+        a.distance
+            .total_cmp(&b.distance)
+            .then(a.index.cmp(&b.index))
+    });
 }
 
 /// The trajectories of `queries` at `which`, in that order.
@@ -529,27 +812,6 @@ pub fn finger_jump(library: &Library, a: u32, b: u32) -> Result<f32, LibraryErro
     let fa = library.fingers(a as usize)?;
     let fb = library.fingers(b as usize)?;
     Ok(joerg::pose_jump(&fa[fa.len() - j..], &fb[..j]))
-}
-
-/// Fits the Jörg weights on a spread sample of this hand's segments: all pairs among the
-/// sample are warped for each kind, and the weights chosen by leave-one-out accuracy.
-pub fn fit_joerg<B: Backend>(
-    backend: &B,
-    library: &Library,
-    members: &[u32],
-    sets: &[Trajectories; 4],
-    options: &EstimateOptions,
-) -> Result<JoergWeights, EstimateError> {
-    let sample = super::model::spread_sample(members.len(), options.joerg_fit_sample);
-    let mut matrices: [Vec<f32>; 4] = Default::default();
-    for (kind, m) in matrices.iter_mut().enumerate() {
-        *m = pairwise_matrix(
-            backend,
-            &subset(&sets[kind], &sample)?,
-            &joerg::kind_dtw(kind),
-        )?;
-    }
-    fit_joerg_on(library, members, &sample, &matrices)
 }
 
 /// Fits the Jörg weights from the four distance matrices among `sample` (positions in

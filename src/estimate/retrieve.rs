@@ -145,6 +145,38 @@ impl<B: Backend> ResidentSet<B> {
         })
     }
 
+    /// The `k` nearest members of each query that `allowed(query, library index)` keeps
+    /// (library indices, nearest first).
+    pub fn nearest_where(
+        &self,
+        backend: &B,
+        queries: &Trajectories,
+        k: usize,
+        allowed: &(dyn Fn(usize, u32) -> bool + Sync),
+    ) -> EngineResult<Vec<Vec<Neighbor>>> {
+        if self.refs.is_empty() {
+            return Ok(vec![Vec::new(); queries.len()]);
+        }
+        let members = &self.members;
+        let top = backend.top_k_where(queries, &self.refs, k, &self.space.dtw(), &|q, r| {
+            allowed(q, members[r])
+        })?;
+        Ok(self.to_library(top.neighbors))
+    }
+
+    fn to_library(&self, rows: Vec<Vec<Neighbor>>) -> Vec<Vec<Neighbor>> {
+        rows.into_iter()
+            .map(|row| {
+                row.into_iter()
+                    .map(|n| Neighbor {
+                        index: self.members[n.index as usize],
+                        distance: n.distance,
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
     /// The `k` nearest members of each query (library indices, nearest first).
     pub fn nearest(
         &self,
@@ -156,18 +188,7 @@ impl<B: Backend> ResidentSet<B> {
             return Ok(vec![Vec::new(); queries.len()]);
         }
         let top = backend.top_k(queries, &self.refs, k, &self.space.dtw())?;
-        Ok(top
-            .neighbors
-            .into_iter()
-            .map(|row| {
-                row.into_iter()
-                    .map(|n| Neighbor {
-                        index: self.members[n.index as usize],
-                        distance: n.distance,
-                    })
-                    .collect()
-            })
-            .collect())
+        Ok(self.to_library(top.neighbors))
     }
 }
 

@@ -64,19 +64,15 @@ pub fn cross_set<B: Backend>(
                     let Some(t) = labels.segments.iter().max_by_key(|s| overlap(s)) else {
                         continue;
                     };
-                    let Some(d) = e.decision.as_ref() else {
-                        continue;
-                    };
                     let truth_active = t.phase == SegmentPhase::Active;
                     n += 1;
-                    phase_ok += usize::from((d.phase.phase == Phase::Active) == truth_active);
-                    if truth_active && d.phase.phase == Phase::Active {
+                    phase_ok += usize::from((e.phase == Phase::Active) == truth_active);
+                    if truth_active && e.phase == Phase::Active {
                         both += 1;
-                        let got = e
-                            .retrieved
-                            .first()
-                            .and_then(|r| library.label_of(r.segment as usize));
-                        type_ok += usize::from(got.is_some() && got == t.gesture_type.as_deref());
+                        let got = e.gesture.and_then(|g| library.labels.get(g as usize));
+                        type_ok += usize::from(
+                            got.is_some() && got.map(String::as_str) == t.gesture_type.as_deref(),
+                        );
                     }
                 }
             }

@@ -232,7 +232,7 @@ pub fn assemble<B: Backend>(
 pub fn empty_library(options: &BuildOptions) -> Library {
     Library::new(BuildInfo {
         tool_version: env!("CARGO_PKG_VERSION").to_string(),
-        analysis: serde_json::to_value(options.analysis).unwrap_or_default(),
+        analysis: options.analysis,
     })
 }
 

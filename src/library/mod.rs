@@ -10,8 +10,10 @@ pub mod build;
 use crate::engine::SegmentFeatures;
 use crate::fsutil::{atomic_write, WriteError};
 use crate::mocap::hand::HandSide;
+use crate::motion::analysis::{AnalysisOptions, HandTake};
+use crate::motion::wrist::WristTrajectory;
 use crate::motion::fingers::HandLayout;
-use crate::motion::{Phase, Role};
+use crate::motion::{Phase, Role, Segment};
 use glam::{Quat, Vec3};
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
@@ -59,9 +61,9 @@ impl LibrarySegment {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct BuildInfo {
     pub tool_version: String,
-    /// Serialised analysis options (wrist frame, segmentation), for the record and for
-    /// reproducing the analysis of inputs.
-    pub analysis: serde_json::Value,
+    /// How the library's takes were analysed (wrist frame, segmentation): inputs are
+    /// analysed the same way.
+    pub analysis: AnalysisOptions,
 }
 
 /// The small, variable-size part of a library, stored as JSON.
@@ -97,6 +99,17 @@ pub struct Library {
     orientations: Vec<Quat>,
     positions: Vec<Vec3>,
     fingers: FingerStore,
+}
+
+/// One hand of a library take, rebuilt for estimation (see [`Library::hand_take`]).
+#[derive(Clone, Debug)]
+pub struct LibraryTake {
+    /// Frames are counted from the take's first stored frame, `origin`.
+    pub take: HandTake,
+    pub features: Vec<SegmentFeatures>,
+    pub origin: u32,
+    /// The library index of each of `take.segments`.
+    pub segments: Vec<u32>,
 }
 
 /// What went wrong with a library file.
@@ -319,6 +332,64 @@ impl Library {
             let p = segment.checked_sub(1)?;
             joins(&self.segments[p], s).then_some(p)
         }
+    }
+
+    /// The segments of one take and hand (library indices, in take order).
+    pub fn take_segments(&self, source: u32, side: HandSide) -> Vec<u32> {
+        let mut segs: Vec<u32> = (0..self.segments.len() as u32)
+            .filter(|&i| {
+                let s = &self.segments[i as usize];
+                s.source == source && s.side == side
+            })
+            .collect();
+        segs.sort_by_key(|&i| self.segments[i as usize].start);
+        segs
+    }
+
+    /// One hand of a library take as the analysis of its file gave it: the wrist trajectory
+    /// rebuilt from its segments (which share their boundary frames), the segments and
+    /// their stored features — what estimating the original file would see, without
+    /// reading it again. `None` when the take has no segment of that hand. Cross-validation
+    /// estimates held-out takes this way.
+    pub fn hand_take(&self, source: u32, side: HandSide) -> Option<LibraryTake> {
+        let segments = self.take_segments(source, side);
+        let first = *segments.first()? as usize;
+        let last = *segments.last()? as usize;
+        let (origin, end) = (self.segments[first].start, self.segments[last].end);
+        let frames = (end - origin + 1) as usize;
+        let mut positions = vec![Vec3::ZERO; frames];
+        let mut rotations = vec![Quat::IDENTITY; frames];
+        let mut cuts = Vec::with_capacity(segments.len());
+        for &i in &segments {
+            let s = &self.segments[i as usize];
+            let at = (s.start - origin) as usize;
+            positions[at..at + s.frames()].copy_from_slice(self.positions(i as usize));
+            rotations[at..at + s.frames()].copy_from_slice(self.orientations(i as usize));
+            cuts.push(Segment {
+                start: at,
+                end: at + s.frames() - 1,
+                phase: s.phase,
+            });
+        }
+        Some(LibraryTake {
+            take: HandTake {
+                side,
+                wrist: WristTrajectory {
+                    positions,
+                    rotations,
+                    fps: self.segments[first].fps,
+                    scale: 1.0,
+                },
+                segments: cuts,
+                fingers: None,
+            },
+            features: segments
+                .iter()
+                .map(|&i| self.segments[i as usize].features)
+                .collect(),
+            origin,
+            segments,
+        })
     }
 
     /// The label name of a segment, if it has one.
