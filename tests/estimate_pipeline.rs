@@ -91,7 +91,10 @@ fn cross_validation_figures_hold() {
     // On this easy set the retrieval closes most of the gap to the mean pose (4.2° vs 9.5°
     // when measured); a regression that lost it would show.
     let mean_pose = get("mean-pose").finger_error_deg.expect("mean pose");
-    assert!(fingers < 0.6 * mean_pose, "{fingers} vs mean pose {mean_pose}");
+    assert!(
+        fingers < 0.6 * mean_pose,
+        "{fingers} vs mean pose {mean_pose}"
+    );
     // Every held-out segment is accounted for, on both hands.
     assert_eq!(ours.segments, library().len());
     // Eq. 1 as printed (OR) is biased towards active and loses to the summed rule.
@@ -430,18 +433,26 @@ fn cross_validation_answers_as_estimate_does_for_a_held_out_file() {
         let path = mini().join("gestures").join(held);
         let rest: Vec<PathBuf> = all.iter().filter(|p| **p != path).cloned().collect();
         assert_eq!(rest.len(), all.len() - 1, "{held} is in the library");
-        let (sub, _) = build_library(&backend, &rest, &labels, &BuildOptions::default(), &|_, _| {})
-            .expect("library without the held-out file");
+        let (sub, _) = build_library(
+            &backend,
+            &rest,
+            &labels,
+            &BuildOptions::default(),
+            &|_, _| {},
+        )
+        .expect("library without the held-out file");
         let take = analyse_file(&path, &BuildOptions::default())
             .expect("held-out take")
             .into_iter()
             .find(|h| h.side == HandSide::Right)
             .expect("right hand");
-        let features = take_features(&backend, &[&take]).expect("features").remove(0);
+        let features = take_features(&backend, &[&take])
+            .expect("features")
+            .remove(0);
         let source = lib
             .sources
             .iter()
-            .position(|s| PathBuf::from(s) == path)
+            .position(|s| Path::new(s) == path)
             .expect("source") as u32;
         let held_segments = lib.take_segments(source, HandSide::Right);
         for (row, method) in [

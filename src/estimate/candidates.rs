@@ -201,4 +201,3 @@ pub fn groups_for(
         chosen
     }
 }
-

@@ -160,20 +160,29 @@ pub fn fit_weights(matrices: &[Vec<f32>; 4], class: &[u32], transition_scale: f3
         };
         spread(a).total_cmp(&spread(b))
     });
+    // Each kind divided by its scale once, so a weighting's cost is a plain dot product.
+    let scaled: [Vec<f32>; 4] =
+        std::array::from_fn(|k| matrices[k].iter().map(|d| d / scales[k]).collect());
     let mut best = ([0.25f32; 4], -1.0f32);
     for w in grid {
         let total: f32 = w.iter().sum();
         let w = w.map(|x| x / total);
         let correct = (0..n)
             .filter(|&q| {
-                let nearest = (0..n).filter(|&r| r != q).min_by(|&a, &b| {
-                    let c = |r: usize| -> f32 {
-                        (0..4)
-                            .map(|k| w[k] * matrices[k][q * n + r] / scales[k])
-                            .sum()
-                    };
-                    c(a).total_cmp(&c(b)).then(a.cmp(&b))
-                });
+                // The nearest other segment (first of equals, as `min_by` would keep).
+                let mut nearest = None;
+                let mut best_cost = f32::INFINITY;
+                for r in (0..n).filter(|&r| r != q) {
+                    let i = q * n + r;
+                    let c = w[0] * scaled[0][i]
+                        + w[1] * scaled[1][i]
+                        + w[2] * scaled[2][i]
+                        + w[3] * scaled[3][i];
+                    if nearest.is_none() || c < best_cost {
+                        nearest = Some(r);
+                        best_cost = c;
+                    }
+                }
                 nearest.is_some_and(|r| class[r] == class[q])
             })
             .count();

@@ -246,7 +246,10 @@ impl<'a, B: Backend> HandIndex<'a, B> {
             .iter()
             .copied()
             .filter(|&i| {
-                group.contains(&self.library.segments[i as usize], self.library.role(i as usize))
+                group.contains(
+                    &self.library.segments[i as usize],
+                    self.library.role(i as usize),
+                )
             })
             .collect();
         let set = Arc::new(ResidentSet::upload(
@@ -432,7 +435,7 @@ impl<'a, B: Backend> Estimator<'a, B> {
     /// job wants).
     pub fn estimate_takes(
         &self,
-        takes: &[(&HandTake, &[SegmentFeatures])],
+        takes: &[TakeInput<'_>],
     ) -> Result<Vec<Vec<SegmentEstimate>>, EstimateError> {
         Ok(estimate_folds(&[(self, takes)])?.pop().unwrap_or_default())
     }
@@ -447,6 +450,9 @@ impl<'a, B: Backend> Estimator<'a, B> {
     }
 }
 
+/// An input take of one hand with its segment features.
+pub type TakeInput<'t> = (&'t HandTake, &'t [SegmentFeatures]);
+
 /// Where one query segment comes from: its fit.
 #[derive(Clone, Copy)]
 struct Owner {
@@ -459,7 +465,7 @@ struct Owner {
 /// fold, per take, the segment estimates. All fits must share one index and one set of
 /// options.
 pub fn estimate_folds<'a, B: Backend>(
-    folds: &[(&Estimator<'a, B>, &[(&HandTake, &[SegmentFeatures])])],
+    folds: &[(&Estimator<'a, B>, &[TakeInput<'_>])],
 ) -> Result<Vec<Vec<Vec<SegmentEstimate>>>, EstimateError> {
     let Some((first, _)) = folds.first() else {
         return Ok(Vec::new());
@@ -476,7 +482,7 @@ pub fn estimate_folds<'a, B: Backend>(
     let mut queries = Trajectories::new(index.space().dim()).map_err(EstimateError::Engine)?;
     let mut owners = Vec::new();
     let mut take_starts = Vec::new();
-    let mut takes: Vec<(&HandTake, &[SegmentFeatures])> = Vec::new();
+    let mut takes: Vec<TakeInput<'_>> = Vec::new();
     for (f, (_, fold_takes)) in folds.iter().enumerate() {
         for &(take, features) in fold_takes.iter() {
             if features.len() != take.segments.len() {
@@ -505,7 +511,10 @@ pub fn estimate_folds<'a, B: Backend>(
     let (decisions, retrieved) = match options.method {
         Method::Mousas => search.mousas(&takes, &take_starts)?,
         Method::Flat => (vec![None; queries.len()], search.flat()?),
-        Method::Joerg2012 => (vec![None; queries.len()], search.joerg(&takes, &take_starts)?),
+        Method::Joerg2012 => (
+            vec![None; queries.len()],
+            search.joerg(&takes, &take_starts)?,
+        ),
     };
     let aligned = align(index.backend, &index.all, &queries, &retrieved)?;
     let library = index.library;
@@ -594,14 +603,18 @@ impl<B: Backend> Search<'_, '_, B> {
     /// groups its decision and context point to, one batched search per group.
     fn mousas(
         &self,
-        takes: &[(&HandTake, &[SegmentFeatures])],
+        takes: &[TakeInput<'_>],
         take_starts: &[usize],
     ) -> Result<Retrieved, EstimateError> {
         let mut models = Vec::with_capacity(self.fits.len());
         for fit in &self.fits {
-            models.push(fit.model.as_ref().ok_or(super::model::ModelError::NoLabels {
-                side: self.index.side,
-            })?);
+            models.push(
+                fit.model
+                    .as_ref()
+                    .ok_or(super::model::ModelError::NoLabels {
+                        side: self.index.side,
+                    })?,
+            );
         }
         let model_of = |q: usize| models[self.owners[q].fold];
         let features: Vec<&SegmentFeatures> = takes.iter().flat_map(|(_, f)| f.iter()).collect();
@@ -612,10 +625,14 @@ impl<B: Backend> Search<'_, '_, B> {
         let mut contexts: Vec<Context> = Vec::with_capacity(decisions.len());
         for (t, &start) in take_starts.iter().enumerate() {
             let end = take_starts.get(t + 1).copied().unwrap_or(decisions.len());
-            contexts.extend(contexts_of(&decisions[start..end]).into_iter().map(|mut c| {
-                c.neighbour = c.neighbour.map(|j| j + start);
-                c
-            }));
+            contexts.extend(
+                contexts_of(&decisions[start..end])
+                    .into_iter()
+                    .map(|mut c| {
+                        c.neighbour = c.neighbour.map(|j| j + start);
+                        c
+                    }),
+            );
         }
         let searched: Vec<Vec<Group>> = (0..decisions.len())
             .map(|q| model_of(q).groups_for(&decisions[q], Some(&contexts[q])))
@@ -638,8 +655,7 @@ impl<B: Backend> Search<'_, '_, B> {
             row.dedup_by_key(|n| n.index);
             row.truncate(self.k);
         }
-        if self.fits[0].options.model.passive_context == super::candidates::PassiveContext::Take
-        {
+        if self.fits[0].options.model.passive_context == super::candidates::PassiveContext::Take {
             self.take_coherent_passives(&decisions, &contexts, &mut found)?;
         }
         Ok((decisions.into_iter().map(Some).collect(), found))
@@ -701,7 +717,7 @@ impl<B: Backend> Search<'_, '_, B> {
     /// its fit by weighted cost, then dynamic programming over each take.
     fn joerg(
         &self,
-        takes: &[(&HandTake, &[SegmentFeatures])],
+        takes: &[TakeInput<'_>],
         take_starts: &[usize],
     ) -> Result<Vec<Vec<Neighbor>>, EstimateError> {
         let refs = self.index.joerg_sets()?;
@@ -729,22 +745,26 @@ impl<B: Backend> Search<'_, '_, B> {
         }
         let mut out = Vec::with_capacity(self.queries.len());
         for (t, &start) in take_starts.iter().enumerate() {
-            let end = take_starts.get(t + 1).copied().unwrap_or(self.queries.len());
+            let end = take_starts
+                .get(t + 1)
+                .copied()
+                .unwrap_or(self.queries.len());
             if start == end {
                 continue;
             }
             let fit = self.fit(start);
-            let weights = fit.joerg.as_ref().ok_or(super::model::ModelError::NoSegments {
-                side: self.index.side,
-            })?;
+            let weights = fit
+                .joerg
+                .as_ref()
+                .ok_or(super::model::ModelError::NoSegments {
+                    side: self.index.side,
+                })?;
             let candidates: Vec<usize> = (0..nr).filter(|&r| fit.keeps(members[r])).collect();
             let data: Vec<Vec<(u32, f32)>> = (start..end)
                 .map(|q| {
                     let costs: Vec<f32> = candidates
                         .iter()
-                        .map(|&r| {
-                            weights.cost(std::array::from_fn(|k| per_kind[k][q * nr + r]))
-                        })
+                        .map(|&r| weights.cost(std::array::from_fn(|k| per_kind[k][q * nr + r])))
                         .collect();
                     select_top_k(&costs, fit.options.joerg_candidates)
                         .into_iter()
