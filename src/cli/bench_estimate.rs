@@ -6,23 +6,18 @@ use std::time::Instant;
 
 use anyhow::{bail, Context};
 use clap::Args;
-use rayon::prelude::*;
 use serde::Serialize;
 
-use fmgpu::dataset::{generate_take, take_list, DatasetConfig, GestureType, TakeSpec};
-use fmgpu::engine::{
-    AnyBackend, Backend, ClassStats, DtwOptions, FeatureTable, Pairs, PruneStats, SegmentBatch,
-    SegmentFeatures, TopK, Trajectories, WarpPath,
-};
+use fmgpu::bench_data::clips::{generate_and_analyse, ClipStream, LibraryGrower, Timings};
+use fmgpu::bench_data::timed::{BackendTimes, KernelTime, Timed};
+use fmgpu::dataset::GestureType;
+use fmgpu::engine::{AnyBackend, Backend, SegmentFeatures};
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method, SegmentEstimate};
-use fmgpu::library::build::{
-    analyse_bvh, assemble_into, empty_library, AnalysedTake, BuildOptions, BuildReport,
-};
+use fmgpu::library::build::BuildOptions;
 use fmgpu::library::Library;
 use fmgpu::mocap::hand::HandSide;
 use fmgpu::motion::analysis::{take_features, HandTake};
 use fmgpu::motion::Phase;
-use fmgpu::rng::Rng;
 
 use super::common::{progress_bar, HandArg, MethodArgs};
 use super::{open_backend, Globals};
@@ -221,15 +216,6 @@ struct Query {
     label: String,
 }
 
-/// Build times of a generated library (seconds).
-#[derive(Default)]
-struct Timings {
-    generate: f64,
-    analyse: f64,
-    features: f64,
-    failed: usize,
-}
-
 /// A folder under the system temp dir, removed with everything in it when dropped (on
 /// errors too).
 struct TempDir(PathBuf);
@@ -254,154 +240,17 @@ impl Drop for TempDir {
     }
 }
 
-/// A clip list in which the eight types take turns (repetition-major), so that any prefix
-/// holds them all about equally.
-fn interleaved_clips(config: &DatasetConfig) -> Vec<(String, TakeSpec)> {
-    let list = take_list(config);
-    let types = GestureType::ALL.len();
-    let reps = config.reps;
-    (0..reps * types)
-        .filter_map(|k| list.get((k % types) * reps + k / types).cloned())
-        .collect()
-}
-
-/// Repetitions of each gesture type in one block of a [`ClipStream`].
-const BLOCK_REPS: usize = 32;
-
-/// An endless seeded sequence of gesture clips: blocks of [`BLOCK_REPS`] repetitions of
-/// each type (types taking turns), each block a dataset of its own seed, so what the first
-/// N clips are does not depend on how many are drawn in all or in what chunks.
-struct ClipStream {
-    seed: u64,
-    block: u64,
-    config: DatasetConfig,
-    clips: Vec<(String, TakeSpec)>,
-    at: usize,
-}
-
-impl ClipStream {
-    fn new(seed: u64) -> ClipStream {
-        let mut s = ClipStream {
-            seed,
-            block: 0,
-            config: DatasetConfig::default(),
-            clips: Vec::new(),
-            at: 0,
-        };
-        s.load_block();
-        s
-    }
-
-    fn load_block(&mut self) {
-        let block_seed =
-            Rng::new(self.seed ^ self.block.wrapping_mul(0x9E37_79B9_7F4A_7C15)).next_u64();
-        self.config = DatasetConfig {
-            seed: block_seed,
-            reps: BLOCK_REPS,
-            freeform: 0,
-            ..DatasetConfig::default()
-        };
-        // Names stay unique across blocks: the library tells takes apart by source name.
-        self.clips = interleaved_clips(&self.config)
-            .into_iter()
-            .map(|(file, spec)| (format!("block{:04}/{file}", self.block), spec))
-            .collect();
-        self.at = 0;
-    }
-
-    /// The next clips (at most `n`, fewer at the end of a block) and the configuration that
-    /// generates them.
-    fn next_chunk(&mut self, n: usize) -> (DatasetConfig, &[(String, TakeSpec)]) {
-        if self.at >= self.clips.len() {
-            self.block += 1;
-            self.load_block();
-        }
-        let start = self.at;
-        self.at = (start + n.max(1)).min(self.clips.len());
-        (self.config.clone(), &self.clips[start..self.at])
-    }
-}
-
-/// Generates and analyses `clips` in parallel; clips the generator gives up on are counted
-/// in `timings.failed` and skipped.
-fn generate_and_analyse(
-    config: &DatasetConfig,
-    clips: &[(String, TakeSpec)],
-    options: &BuildOptions,
-    timings: &mut Timings,
-) -> anyhow::Result<Vec<AnalysedTake>> {
-    let t = Instant::now();
-    let takes: Vec<_> = clips
-        .par_iter()
-        .map(|(file, spec)| generate_take(config, file, spec))
-        .collect();
-    timings.generate += t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let analysed: Vec<AnalysedTake> = takes
-        .into_par_iter()
-        .filter_map(|take| take.ok())
-        .map(|take| {
-            let path = PathBuf::from(&take.file);
-            analyse_bvh(&take.bvh, &path, options).map(|hands| AnalysedTake {
-                path,
-                label: Some(take.labels.label.clone()),
-                hands,
-            })
-        })
-        .collect::<Result<_, String>>()
-        .map_err(anyhow::Error::msg)?;
-    timings.analyse += t.elapsed().as_secs_f64();
-    timings.failed += clips.len() - analysed.len();
-    Ok(analysed)
-}
-
-/// A library grown from a [`ClipStream`] in chunks: only one chunk of whole takes is alive
-/// at a time, and a bigger library later continues the same stream.
-struct LibraryGrower {
-    clips: ClipStream,
-    options: BuildOptions,
-    library: Library,
-    timings: Timings,
-    report: BuildReport,
-}
-
-impl LibraryGrower {
-    fn new(seed: u64, options: &BuildOptions) -> LibraryGrower {
-        LibraryGrower {
-            clips: ClipStream::new(seed),
-            options: options.clone(),
-            library: empty_library(options),
-            timings: Timings::default(),
-            report: BuildReport::default(),
-        }
-    }
-
-    /// Adds clips until the library holds at least `target` segments.
-    fn grow_to(&mut self, backend: &Bench, target: usize, what: &str) -> anyhow::Result<()> {
-        // A clip gives at least one segment per hand indexed (4.6 over both on average).
-        let hands = self.options.sides.len().max(1);
-        let bar = progress_bar(target, what);
-        while self.library.len() < target {
-            // Chunks shrink near the target so the library does not overshoot it by much.
-            let left = target - self.library.len();
-            let (config, clips) = self.clips.next_chunk((left / (2 * hands)).clamp(8, 256));
-            let analysed = generate_and_analyse(&config, clips, &self.options, &mut self.timings)?;
-            let before = self.library.len();
-            let t = Instant::now();
-            assemble_into(backend, &mut self.library, &analysed, &mut self.report)
-                .context("computing segment features")?;
-            self.timings.features += t.elapsed().as_secs_f64();
-            if self.library.len() == before {
-                bail!("{} generated clips gave no segments", analysed.len());
-            }
-            bar.set_position(self.library.len().min(target) as u64);
-        }
-        bar.finish_and_clear();
-        if !self.report.hands_without_fingers.is_empty() {
-            bail!("generated clips without finger joints: has the generator's skeleton changed?");
-        }
-        Ok(())
-    }
+/// Grows the library to `target` segments behind a progress bar.
+fn grow(
+    grower: &mut LibraryGrower,
+    backend: &Bench,
+    target: usize,
+    what: &str,
+) -> anyhow::Result<()> {
+    let bar = progress_bar(target, what);
+    grower.grow_to(backend, target, &|done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    Ok(())
 }
 
 /// Saves the grower's library under `dir`, loads it back `loads` times, and fills a
@@ -680,173 +529,6 @@ impl<'a> MethodBench<'a> {
     }
 }
 
-/// Calls and seconds of one backend entry point.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
-struct KernelTime {
-    calls: u64,
-    seconds: f64,
-}
-
-/// Where a pass spends its backend time, per entry point, and the work top-k retrieval did.
-#[derive(Clone, Debug, Default, Serialize)]
-struct BackendTimes {
-    kernels: std::collections::BTreeMap<&'static str, KernelTime>,
-    top_k: PruneStats,
-}
-
-impl BackendTimes {
-    fn add(&mut self, other: &BackendTimes) {
-        for (name, k) in &other.kernels {
-            let e = self.kernels.entry(name).or_default();
-            e.calls += k.calls;
-            e.seconds += k.seconds;
-        }
-        self.top_k.add(&other.top_k);
-    }
-
-    /// The mean of `passes` passes' worth of these totals.
-    fn per_pass(&self, passes: usize) -> BackendTimes {
-        let n = passes.max(1);
-        let mut out = self.clone();
-        for k in out.kernels.values_mut() {
-            k.calls /= n as u64;
-            k.seconds /= n as f64;
-        }
-        let t = &mut out.top_k;
-        t.pairs /= n as u64;
-        t.pruned_by_bound /= n as u64;
-        t.abandoned /= n as u64;
-        t.completed /= n as u64;
-        t.rounds /= n as u32;
-        out
-    }
-
-    fn seconds(&self) -> f64 {
-        self.kernels.values().map(|k| k.seconds).sum()
-    }
-}
-
-/// A backend that passes every call through and records its wall time, so a pass's time
-/// splits into backend calls and the estimator's own host work. `top_k` goes to the
-/// wrapped backend's own `top_k`, so a backend that specialises it is measured as it runs.
-struct Timed<B> {
-    inner: B,
-    times: std::sync::Mutex<BackendTimes>,
-}
-
-impl<B: Backend> Timed<B> {
-    fn new(inner: B) -> Self {
-        Timed {
-            inner,
-            times: std::sync::Mutex::new(BackendTimes::default()),
-        }
-    }
-
-    fn time<T>(&self, name: &'static str, f: impl FnOnce() -> T) -> T {
-        let t = Instant::now();
-        let out = f();
-        let seconds = t.elapsed().as_secs_f64();
-        let mut times = self.times.lock().unwrap_or_else(|p| p.into_inner());
-        let k = times.kernels.entry(name).or_default();
-        k.calls += 1;
-        k.seconds += seconds;
-        out
-    }
-
-    /// What was recorded since the last call.
-    fn take(&self) -> BackendTimes {
-        std::mem::take(&mut *self.times.lock().unwrap_or_else(|p| p.into_inner()))
-    }
-}
-
-impl<B: Backend> Backend for Timed<B> {
-    type Refs = B::Refs;
-
-    fn name(&self) -> &'static str {
-        self.inner.name()
-    }
-
-    fn segment_features(
-        &self,
-        batch: &SegmentBatch<'_>,
-    ) -> fmgpu::engine::Result<Vec<SegmentFeatures>> {
-        self.time("segment_features", || self.inner.segment_features(batch))
-    }
-
-    fn class_stats(&self, table: &FeatureTable<'_>) -> fmgpu::engine::Result<ClassStats> {
-        self.time("class_stats", || self.inner.class_stats(table))
-    }
-
-    fn upload(&self, refs: &Trajectories) -> fmgpu::engine::Result<B::Refs> {
-        self.time("upload", || self.inner.upload(refs))
-    }
-
-    fn dtw(
-        &self,
-        queries: &Trajectories,
-        refs: &B::Refs,
-        pairs: Pairs<'_>,
-        opts: &DtwOptions,
-    ) -> fmgpu::engine::Result<Vec<f32>> {
-        self.time("dtw", || self.inner.dtw(queries, refs, pairs, opts))
-    }
-
-    fn dtw_all_pairs(&self, set: &B::Refs, opts: &DtwOptions) -> fmgpu::engine::Result<Vec<f32>> {
-        self.time("dtw_all_pairs", || self.inner.dtw_all_pairs(set, opts))
-    }
-
-    fn warping_paths(
-        &self,
-        queries: &Trajectories,
-        refs: &B::Refs,
-        pairs: &[(u32, u32)],
-        opts: &DtwOptions,
-    ) -> fmgpu::engine::Result<Vec<WarpPath>> {
-        self.time("warping_paths", || {
-            self.inner.warping_paths(queries, refs, pairs, opts)
-        })
-    }
-
-    fn lower_bounds(
-        &self,
-        queries: &Trajectories,
-        refs: &B::Refs,
-        opts: &DtwOptions,
-    ) -> fmgpu::engine::Result<Vec<f32>> {
-        self.time("lower_bounds", || {
-            self.inner.lower_bounds(queries, refs, opts)
-        })
-    }
-
-    fn dtw_bounded(
-        &self,
-        queries: &Trajectories,
-        refs: &B::Refs,
-        pairs: &[(u32, u32)],
-        thresholds: &[f32],
-        opts: &DtwOptions,
-    ) -> fmgpu::engine::Result<Vec<f32>> {
-        self.time("dtw_bounded", || {
-            self.inner
-                .dtw_bounded(queries, refs, pairs, thresholds, opts)
-        })
-    }
-
-    fn top_k(
-        &self,
-        queries: &Trajectories,
-        refs: &B::Refs,
-        k: usize,
-        opts: &DtwOptions,
-    ) -> fmgpu::engine::Result<TopK> {
-        let out = self.time("top_k", || self.inner.top_k(queries, refs, k, opts))?;
-        let mut times = self.times.lock().unwrap_or_else(|p| p.into_inner());
-        times.top_k.add(&out.stats);
-        drop(times);
-        Ok(out)
-    }
-}
-
 /// Peak resident memory of this process so far (VmHWM), in MiB; `None` off Linux.
 fn peak_rss_mib() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
@@ -933,7 +615,7 @@ pub fn run(globals: &Globals, args: &EstimateBenchArgs) -> anyhow::Result<()> {
     };
     let backend = Timed::new(open_backend(globals.backend)?);
     let adapter = backend
-        .inner
+        .inner()
         .as_gpu()
         .map(|g| g.gpu().adapter().name.clone());
     say(format!(
@@ -952,7 +634,12 @@ pub fn run(globals: &Globals, args: &EstimateBenchArgs) -> anyhow::Result<()> {
     let tmp = TempDir::new()?;
 
     let mut grower = LibraryGrower::new(args.seed, &options);
-    grower.grow_to(&backend, sizes.segments, "generating the library")?;
+    grow(
+        &mut grower,
+        &backend,
+        sizes.segments,
+        "generating the library",
+    )?;
     // The estimators use the library as `fmgpu estimate` does: loaded from its file, the
     // finger motion read from disk when a segment is retrieved.
     let (library_row, library) = save_and_load(&grower, &tmp.0, "bench.fmlib", 3)?;
@@ -1047,7 +734,8 @@ pub fn run(globals: &Globals, args: &EstimateBenchArgs) -> anyhow::Result<()> {
 
     let load_test = match grower.as_mut() {
         Some(grower) => {
-            grower.grow_to(
+            grow(
+                grower,
                 &backend,
                 sizes.load_segments,
                 "growing the load-test library",
@@ -1088,74 +776,6 @@ pub fn run(globals: &Globals, args: &EstimateBenchArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn interleaved_clips_take_turns_by_type() {
-        let config = DatasetConfig {
-            seed: 1,
-            reps: 3,
-            freeform: 0,
-            ..DatasetConfig::default()
-        };
-        let list = take_list(&config);
-        let inter = interleaved_clips(&config);
-        assert_eq!(inter.len(), list.len());
-        // The first eight are repetition 1 of each type, in type order.
-        for (k, (file, _)) in inter.iter().take(8).enumerate() {
-            let want = format!("gestures/{}_01.bvh", GestureType::ALL[k].name());
-            assert_eq!(file, &want);
-        }
-        assert_eq!(inter[8].0, "gestures/attention_02.bvh");
-        let mut a: Vec<_> = list.iter().map(|x| x.0.clone()).collect();
-        let mut b: Vec<_> = inter.iter().map(|x| x.0.clone()).collect();
-        a.sort();
-        b.sort();
-        assert_eq!(a, b, "the same clips, reordered");
-    }
-
-    #[test]
-    fn clip_stream_is_the_same_whatever_the_chunks() {
-        let draw = |chunk: usize, total: usize| {
-            let mut s = ClipStream::new(7);
-            let mut out = Vec::new();
-            while out.len() < total {
-                let (config, clips) = s.next_chunk(chunk);
-                out.extend(
-                    clips
-                        .iter()
-                        .map(|(f, spec)| (config.seed, f.clone(), spec.clone())),
-                );
-            }
-            out.truncate(total);
-            out
-        };
-        let block = 8 * BLOCK_REPS;
-        let a = draw(7, block + 20);
-        let b = draw(256, block + 20);
-        assert_eq!(a, b);
-        // A chunk never crosses a block, and the second block has its own seed and names.
-        let mut s = ClipStream::new(7);
-        assert_eq!(s.next_chunk(block + 5).1.len(), block);
-        assert_eq!(s.next_chunk(3).1.len(), 3);
-        assert_eq!(a[0].1, "block0000/gestures/attention_01.bvh");
-        assert_eq!(a[block].1, "block0001/gestures/attention_01.bvh");
-        assert_ne!(a[0].0, a[block].0);
-        let names: std::collections::HashSet<&String> = a.iter().map(|x| &x.1).collect();
-        assert_eq!(names.len(), a.len(), "clip names repeat");
-        // The held-out stream (seed + 1) shares no block seed with the library's.
-        let mut held = ClipStream::new(8);
-        let held_seeds: Vec<u64> = (0..4)
-            .map(|_| {
-                let (c, _) = held.next_chunk(block);
-                c.seed
-            })
-            .collect();
-        let mut lib = ClipStream::new(7);
-        for _ in 0..4 {
-            let (c, _) = lib.next_chunk(block);
-            assert!(!held_seeds.contains(&c.seed));
-        }
-    }
 
     #[test]
     fn median_of_odd_and_even_counts() {

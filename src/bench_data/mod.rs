@@ -1,6 +1,9 @@
 //! Seeded workloads for benchmarks and tests: a 51-joint HumanIK-named humanoid and smooth
 //! random motion for it. Kept in the library so the criterion benches, `fmgpu bench` and the
 //! integration tests measure and check the same data.
+pub mod clips;
+pub mod timed;
+
 use crate::mocap::{Channel, Joint, Motion, Skeleton};
 use crate::rng::Rng;
 use glam::Vec3;
