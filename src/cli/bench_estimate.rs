@@ -174,8 +174,8 @@ struct MethodRow {
     /// Mean over the timed passes: backend calls, and the rest (the estimator's own work).
     backend_per_pass: BackendTimes,
     host_s_per_pass: f64,
-    /// Fraction of input segments whose best retrieval comes from a clip of the input's
-    /// gesture type (a check that the speed is not bought by a broken search).
+    /// Fraction of the input strokes (active segments) whose reported gesture type is the
+    /// input's (a check that the speed is not bought by a broken search).
     label_agreement: f64,
 }
 
@@ -473,14 +473,16 @@ impl<'a> MethodBench<'a> {
     fn warm_up(&mut self, library: &Library, queries: &[Query]) -> anyhow::Result<()> {
         let (seconds, _, first) = self.pass(queries)?;
         self.warmup_s = seconds;
+        // Over the strokes (the clips' active segments), as `eval` scores gesture types.
         let (mut segments, mut agree) = (0usize, 0usize);
         for (q, estimates) in queries.iter().zip(&first) {
-            for e in estimates {
-                segments += 1;
-                let best = e.retrieved.first().map(|r| r.segment as usize);
-                if best.and_then(|b| library.label_of(b)) == Some(q.label.as_str()) {
-                    agree += 1;
+            for (e, s) in estimates.iter().zip(&q.hand.segments) {
+                if s.phase != Phase::Active {
+                    continue;
                 }
+                segments += 1;
+                let got = e.gesture.map(|g| library.labels[g as usize].as_str());
+                agree += usize::from(got == Some(q.label.as_str()));
             }
         }
         self.label_agreement = agree as f64 / segments.max(1) as f64;
