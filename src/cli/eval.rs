@@ -14,16 +14,21 @@ use std::path::{Path, PathBuf};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 enum CvArg {
-    /// Hold out one segment at a time (the paper's protocol).
+    /// Hold out one segment at a time (the paper's protocol; its neighbours, which share
+    /// frames with it, stay in the library).
     Segment,
-    /// Hold out every segment of one file at a time.
+    /// Hold out every segment of one file at a time (the honest figure).
     File,
+    /// Hold out every take of one gesture label at a time (a gesture the library lacks).
+    Label,
+    /// Hold out contiguous blocks of each take in turn, with a guard gap (long takes).
+    Block,
 }
 
 #[derive(Args)]
 #[command(
     about = "Cross-validate phase, gesture type and finger-pose error on labelled captures",
-    after_help = "Examples:\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv --test datasets_mini/freeform --truth datasets_mini/labels.json\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv --cv file --json\n  fmgpu eval takes/ --label-regex '^([a-z]+)_' --hand right --blend 3"
+    after_help = "Examples:\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv --test datasets_mini/freeform --truth datasets_mini/labels.json\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv --cv segment --json\n  fmgpu eval take.bvh --label-regex '(.*)' --cv block --block-s 8 --guard-s 1\n  fmgpu eval takes/ --label-regex '^([a-z]+)_' --hand right --blend 3"
 )]
 pub struct EvalArgs {
     /// BVH files or folders (searched recursively for *.bvh), with finger motion.
@@ -32,8 +37,14 @@ pub struct EvalArgs {
     #[command(flatten)]
     labels: LabelArgs,
     /// What is held out at a time.
-    #[arg(long, value_enum, default_value = "segment")]
+    #[arg(long, value_enum, default_value = "file")]
     cv: CvArg,
+    /// With --cv block: the length of a held-out block, in seconds.
+    #[arg(long, default_value_t = 8.0, value_name = "SECONDS")]
+    block_s: f32,
+    /// With --cv block: segments this close to a held-out block are held out too.
+    #[arg(long, default_value_t = 1.0, value_name = "SECONDS")]
+    guard_s: f32,
     #[arg(long, value_enum, default_value = "both")]
     hand: HandArg,
     #[command(flatten)]
@@ -82,7 +93,11 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
         cv: match args.cv {
             CvArg::Segment => CvMode::Segment,
             CvArg::File => CvMode::File,
+            CvArg::Label => CvMode::Label,
+            CvArg::Block => CvMode::Block,
         },
+        block_s: args.block_s,
+        guard_s: args.guard_s,
         sides: args.hand.sides(),
         oracle: !args.no_oracle,
         details: args.details,
@@ -191,29 +206,32 @@ fn pct(x: Option<f32>) -> String {
 
 fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f64) {
     println!(
-        "leave-one-{} cross-validation: {} segments from {} files, {} gesture types ({backend} backend, {seconds:.1} s)",
-        match options.cv {
-            CvMode::Segment => "segment-out",
-            CvMode::File => "file-out",
-        },
+        "leave-one-{}-out cross-validation: {} segments from {} files, {} gesture types ({backend} backend, {seconds:.1} s)",
+        options.cv.name(),
         r.segments,
         r.files,
         r.labels.len()
     );
     println!(
-        "\n  {:<18} {:>9} {:>9} {:>14}",
-        "method", "phase", "type", "finger error"
+        "\n  {:<18} {:>9} {:>9} {:>14} {:>11} {:>7}",
+        "method", "phase", "type", "finger error", "gap closed", "speed"
     );
     for m in &r.methods {
         println!(
-            "  {:<18} {:>9} {:>9} {:>14}",
+            "  {:<18} {:>9} {:>9} {:>14} {:>11} {:>7}",
             m.method,
             pct(m.phase_accuracy),
             pct(m.type_accuracy),
             m.finger_error_deg
                 .map_or("-".into(), |e| format!("{e:.2}°")),
+            pct(m.gap_closed),
+            m.speed_ratio.map_or("-".into(), |v| format!("{v:.2}")),
         );
     }
+    println!(
+        "  (gap closed: (mean-pose − method)/(mean-pose − oracle); speed: estimated over true \
+         finger angular speed)"
+    );
     println!(
         "\n  phase decision alone (eq1: or/and/sum; six features: printed/gaussian/pooled/knn):"
     );

@@ -31,6 +31,24 @@ pub enum CvMode {
     Segment,
     /// All segments of one source file at a time (no part of the take stays in).
     File,
+    /// Every take of one gesture label at a time: what a user gets for a gesture their
+    /// library lacks.
+    Label,
+    /// Contiguous blocks of each take in turn ([`EvalOptions::block_s`] long), with the
+    /// segments within [`EvalOptions::guard_s`] of a block left out too, so neighbouring
+    /// frames do not leak: for long, unlabelled takes.
+    Block,
+}
+
+impl CvMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            CvMode::Segment => "segment",
+            CvMode::File => "file",
+            CvMode::Label => "label",
+            CvMode::Block => "block",
+        }
+    }
 }
 
 /// What to evaluate.
@@ -45,6 +63,10 @@ pub struct EvalOptions {
     pub oracle: bool,
     /// Keep every held-out segment's outcome in the report.
     pub details: bool,
+    /// [`CvMode::Block`]: the length of a held-out block, and the guard on either side of
+    /// it (seconds).
+    pub block_s: f32,
+    pub guard_s: f32,
 }
 
 impl Default for EvalOptions {
@@ -61,6 +83,8 @@ impl Default for EvalOptions {
             scorers,
             oracle: true,
             details: false,
+            block_s: 8.0,
+            guard_s: 1.0,
         }
     }
 }
@@ -78,6 +102,13 @@ pub struct MethodReport {
     /// Mean geodesic angle (degrees) between the retrieved, time-aligned finger rotations
     /// and the true ones, over all held-out segments and finger joints.
     pub finger_error_deg: Option<f32>,
+    /// The share of the gap between the mean-pose and the oracle errors this method closes:
+    /// G = (mean-pose − method) / (mean-pose − oracle); 0 is no better than holding the
+    /// library's average hand pose, 1 as good as the nearest segment in finger pose.
+    pub gap_closed: Option<f32>,
+    /// The estimated finger joints' mean angular speed over the true ones' (1 = as lively
+    /// as the real hands; a static pose is 0): a method must not win by freezing the hands.
+    pub speed_ratio: Option<f32>,
     pub segments: usize,
     pub active_labelled: usize,
     /// Per held-out segment (with `EvalOptions::details`).
@@ -161,6 +192,8 @@ struct Tally {
     outcomes: BTreeMap<u32, Outcome>,
     /// Summed angle (degrees) and count over every finger joint of every frame.
     finger: (f64, usize),
+    /// Summed frame-to-frame turn (radians) of every finger joint: estimated, true.
+    speed: (f64, f64),
 }
 
 impl Tally {
@@ -169,6 +202,14 @@ impl Tally {
             segment,
             ..Default::default()
         })
+    }
+
+    /// Adds one held-out segment's predicted finger motion (`frames × joints`) against
+    /// the truth: its error and both motions' speeds.
+    fn add_fingers(&mut self, segment: u32, predicted: &[Quat], truth: &[Quat], joints: usize) {
+        self.add_finger_error(segment, finger_error(predicted, truth));
+        self.speed.0 += turning(predicted, joints);
+        self.speed.1 += turning(truth, joints);
     }
 
     fn add_finger_error(&mut self, segment: u32, (sum, count): (f64, usize)) {
@@ -196,6 +237,8 @@ impl Tally {
             type_accuracy,
             finger_error_deg: (self.finger.1 > 0)
                 .then(|| (self.finger.0 / self.finger.1 as f64) as f32),
+            gap_closed: None,
+            speed_ratio: (self.speed.1 > 0.0).then(|| (self.speed.0 / self.speed.1) as f32),
             segments: segments.max(self.outcomes.len()),
             active_labelled,
             outcomes: if details {
@@ -216,6 +259,37 @@ pub fn finger_error(predicted: &[Quat], truth: &[Quat]) -> (f64, usize) {
         .map(|(a, b)| angle_between(*a, *b).to_degrees() as f64)
         .sum();
     (sum, n)
+}
+
+/// The summed frame-to-frame turn (radians) of every joint of `frames × joints` rotations.
+pub fn turning(rotations: &[Quat], joints: usize) -> f64 {
+    if joints == 0 {
+        return 0.0;
+    }
+    rotations
+        .iter()
+        .zip(rotations.iter().skip(joints))
+        .map(|(a, b)| angle_between(*a, *b) as f64)
+        .sum()
+}
+
+/// G for every method row, from the mean-pose and oracle rows.
+fn fill_gaps(methods: &mut [MethodReport]) {
+    let error = |name: &str| {
+        methods
+            .iter()
+            .find(|m| m.method == name)
+            .and_then(|m| m.finger_error_deg)
+    };
+    let (Some(mean), Some(oracle)) = (error("mean-pose"), error("oracle")) else {
+        return;
+    };
+    if mean - oracle <= f32::EPSILON {
+        return;
+    }
+    for m in methods.iter_mut() {
+        m.gap_closed = m.finger_error_deg.map(|e| (mean - e) / (mean - oracle));
+    }
 }
 
 /// Runs the cross-validation of every method over `library`.
@@ -335,6 +409,7 @@ pub fn cross_validate_with_progress<B: Backend>(
         .zip(&tallies)
         .map(|(name, t)| t.report(name, options.details))
         .collect();
+    fill_gaps(&mut report.methods);
     if options.details {
         report.segment_info = (0..library.len())
             .filter(|&i| options.sides.contains(&library.segments[i].side))
@@ -370,6 +445,83 @@ impl Fold {
     }
 }
 
+/// One fold per gesture label: every segment of every take with that label held out, and
+/// those takes estimated. Unlabelled takes are never held out.
+fn label_folds(library: &Library, takes: &[LibraryTake]) -> Vec<Fold> {
+    let label_of = |t: &LibraryTake| library.segments[t.segments[0] as usize].label;
+    let mut labels: Vec<u32> = takes.iter().filter_map(label_of).collect();
+    labels.sort_unstable();
+    labels.dedup();
+    labels
+        .into_iter()
+        .map(|label| {
+            let mine: Vec<usize> = (0..takes.len())
+                .filter(|&t| label_of(&takes[t]) == Some(label))
+                .collect();
+            let mut held_out: Vec<u32> = mine
+                .iter()
+                .flat_map(|&t| takes[t].segments.iter().copied())
+                .collect();
+            held_out.sort_unstable();
+            Fold {
+                held_out,
+                takes: mine
+                    .iter()
+                    .map(|&t| (t, (0..takes[t].segments.len()).collect()))
+                    .collect(),
+            }
+        })
+        .collect()
+}
+
+/// One fold per block of consecutive segments of a take (about `block_s` long): the
+/// block's segments are estimated as a take of their own and scored; they and every
+/// segment of the same take within `guard_s` of the block are held out. Returns the folds
+/// and the block takes they index.
+fn block_folds(
+    library: &Library,
+    takes: &[LibraryTake],
+    options: &EvalOptions,
+) -> (Vec<Fold>, Vec<LibraryTake>) {
+    let mut folds = Vec::new();
+    let mut blocks = Vec::new();
+    for take in takes {
+        let fps = take.take.wrist.fps.max(1.0);
+        let block = ((options.block_s.max(0.1) * fps) as u32).max(1);
+        let guard = (options.guard_s.max(0.0) * fps) as u32;
+        let segs = &take.segments;
+        let mut i = 0;
+        while i < segs.len() {
+            let start = library.segments[segs[i] as usize].start;
+            let mut j = i + 1;
+            while j < segs.len() && library.segments[segs[j] as usize].end - start < block {
+                j += 1;
+            }
+            let end = library.segments[segs[j - 1] as usize].end;
+            let Some(sub) = library.segments_take(&segs[i..j]) else {
+                i = j;
+                continue;
+            };
+            let mut held_out: Vec<u32> = segs
+                .iter()
+                .copied()
+                .filter(|&g| {
+                    let s = &library.segments[g as usize];
+                    s.end + guard >= start && s.start <= end + guard
+                })
+                .collect();
+            held_out.sort_unstable();
+            folds.push(Fold {
+                held_out,
+                takes: vec![(blocks.len(), (0..j - i).collect())],
+            });
+            blocks.push(sub);
+            i = j;
+        }
+    }
+    (folds, blocks)
+}
+
 /// Folds are estimated this many at a time: one batched search per group for all of them,
 /// and a progress report after each.
 const FOLDS_PER_BATCH: usize = 64;
@@ -395,11 +547,17 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             .collect();
         sources.sort_unstable();
         sources.dedup();
-        let takes: Vec<LibraryTake> = sources
+        let mut takes: Vec<LibraryTake> = sources
             .iter()
             .filter_map(|&s| library.hand_take(s, side))
             .collect();
         let folds = match options.cv {
+            CvMode::Label => label_folds(library, &takes),
+            CvMode::Block => {
+                let (folds, blocks) = block_folds(library, &takes, options);
+                takes = blocks;
+                folds
+            }
             CvMode::File => takes
                 .iter()
                 .enumerate()
@@ -538,7 +696,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                     let layout = &self.library.layouts[truth.layout as usize];
                     let predicted = blended_fingers(self.library, &e.retrieved, layout)?;
                     let real = self.library.fingers(g as usize)?;
-                    tally.add_finger_error(g, finger_error(&predicted, &real));
+                    tally.add_fingers(g, &predicted, &real, layout.joints.len());
                 }
             }
         }
@@ -642,7 +800,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                 })
                 .collect();
             let predicted: Vec<Quat> = (0..truth.len()).map(|x| pose[x % j]).collect();
-            tallies[i_mean].add_finger_error(g, finger_error(&predicted, &truth));
+            tallies[i_mean].add_fingers(g, &predicted, &truth, j);
         }
         if !self.options.oracle {
             return Ok(());
@@ -678,17 +836,18 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                 .map(|a| {
                     let single = AlignedRetrieval { weight: 1.0, ..a };
                     let p = blended_fingers(self.library, std::slice::from_ref(&single), layout)?;
-                    Ok(finger_error(&p, &truth))
+                    let e = finger_error(&p, &truth);
+                    Ok((e.0 / e.1.max(1) as f64, p))
                 })
                 .collect::<Result<Vec<_>, LibraryError>>()?;
-            let mut best: Option<(f64, usize)> = None;
+            let mut best: Option<(f64, Vec<Quat>)> = None;
             for e in errors {
-                if best.is_none_or(|b| e.0 / (e.1.max(1) as f64) < b.0 / (b.1.max(1) as f64)) {
+                if best.as_ref().is_none_or(|b| e.0 < b.0) {
                     best = Some(e);
                 }
             }
-            if let Some(e) = best {
-                tallies[i_mean + 1].add_finger_error(g, e);
+            if let Some((_, p)) = best {
+                tallies[i_mean + 1].add_fingers(g, &p, &truth, layout.joints.len());
             }
             progress(&stage, done + 1, scored.len());
         }

@@ -352,7 +352,14 @@ impl Library {
     /// reading it again. `None` when the take has no segment of that hand. Cross-validation
     /// estimates held-out takes this way.
     pub fn hand_take(&self, source: u32, side: HandSide) -> Option<LibraryTake> {
-        let segments = self.take_segments(source, side);
+        self.segments_take(&self.take_segments(source, side))
+    }
+
+    /// As [`Library::hand_take`], for consecutive segments of one take and hand (a part of
+    /// a take, estimated as a take of its own).
+    pub fn segments_take(&self, segments: &[u32]) -> Option<LibraryTake> {
+        let segments = segments.to_vec();
+        let side = self.segments.get(*segments.first()? as usize)?.side;
         let first = *segments.first()? as usize;
         let last = *segments.last()? as usize;
         let (origin, end) = (self.segments[first].start, self.segments[last].end);
