@@ -1,6 +1,7 @@
 //! Estimation (paper §4): the phase of each segment, the gesture type of the active ones,
 //! and the library segment whose finger motion fits it best.
 pub mod candidates;
+pub mod frames;
 pub mod gesture_type;
 pub mod joerg;
 pub mod model;
