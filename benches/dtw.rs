@@ -6,9 +6,8 @@
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use fmgpu::engine::{
-    synthetic, AnyBackend, Backend, BackendChoice, DtwOptions, FrameCost, Pairs, Trajectories,
-};
+use fmgpu::backend::{AnyBackend, BackendChoice};
+use fmgpu::engine::{synthetic, Backend, DtwOptions, FrameCost, Pairs, Trajectories};
 use fmgpu::gpu::GpuOptions;
 use fmgpu::rng::Rng;
 

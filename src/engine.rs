@@ -1,13 +1,14 @@
 //! The compute engine seen from the host logic: the [`Backend`] trait that the GPU
-//! (`gpu::GpuBackend`) and the CPU (`cpu::CpuBackend`) both implement, and the plain data
-//! it takes and returns. Nothing here names a wgpu type.
+//! (`gpu::GpuBackend`) and the CPU (`cpu::CpuBackend`) both implement, the plain data it
+//! takes and returns, the errors, and what both backends share: the input checks, the
+//! kernels' layout constants and the lower bound ([`bounds`]). It imports neither backend
+//! (`backend::AnyBackend` chooses one at run time) and names no wgpu type.
 //!
 //! ```
-//! use fmgpu::engine::{AnyBackend, Backend, BackendChoice, DtwOptions, Pairs, Trajectories};
-//! use fmgpu::gpu::GpuOptions;
+//! use fmgpu::cpu::CpuBackend;
+//! use fmgpu::engine::{Backend, DtwOptions, Pairs, Trajectories};
 //! # fn main() -> Result<(), fmgpu::engine::EngineError> {
-//! // `Cpu` never touches wgpu; `Auto` takes any adapter and falls back to the CPU.
-//! let (backend, _warning) = AnyBackend::open(BackendChoice::Cpu, &GpuOptions::default())?;
+//! let backend = CpuBackend::new();
 //! let library = Trajectories::from_slices(1, [&[0.0f32, 2.0][..], &[0.0, 1.0, 2.0]])?;
 //! let refs = backend.upload(&library)?; // resident: reused by every later query
 //! let query = Trajectories::from_slices(1, [&[0.0f32, 1.0, 2.0][..]])?;
@@ -20,13 +21,19 @@
 //! # Ok(())
 //! # }
 //! ```
-use std::fmt;
-use std::str::FromStr;
+pub mod bounds;
 
 use glam::{Quat, Vec3};
 
-use crate::cpu::{CpuBackend, CpuRefs};
-use crate::gpu::{GpuBackend, GpuError, GpuOptions, GpuRefs};
+pub use bounds::ENVELOPE_BLOCK;
+
+/// Reference rows per stripe of the DTW kernel (`S` in shaders/dtw.wgsl): the CPU mirror
+/// sweeps the same stripes, and the GPU host sizes its loop budget and lane state by it.
+pub const STRIPE: usize = 16;
+
+/// Lanes of one class-statistics reduction (`STATS_WG` in shaders/class_stats.wgsl): the
+/// CPU mirror sums in the same lane-strided order.
+pub const STATS_LANES: usize = 64;
 
 /// Bad input, detected before any work is done.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -62,6 +69,68 @@ pub enum EngineError {
 }
 
 pub type Result<T, E = EngineError> = std::result::Result<T, E>;
+
+/// Everything that can go wrong on the GPU side, with enough context to act on. Defined
+/// here, free of wgpu types, so that [`EngineError`] can carry it without `engine`
+/// depending on the GPU backend (which re-exports it as `gpu::GpuError`).
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error("{}", no_adapter_message(.wanted, .backends, .found))]
+    NoAdapter {
+        /// The `WGPU_ADAPTER_NAME` (or option) substring that nothing matched, if any.
+        wanted: Option<String>,
+        /// The backends that were searched, as wgpu names them.
+        backends: String,
+        /// Every adapter found, described as "name (backend, device type)".
+        found: Vec<String>,
+    },
+    #[error("could not open a device on adapter {adapter:?}: {message}")]
+    RequestDevice { adapter: String, message: String },
+    #[error("GPU validation error while {context}: {message}")]
+    Validation { context: String, message: String },
+    #[error("GPU out of memory while {context}: {message}")]
+    OutOfMemory { context: String, message: String },
+    #[error("GPU internal error while {context}: {message}")]
+    Internal { context: String, message: String },
+    #[error("the GPU device was lost ({reason}); recreate the context")]
+    DeviceLost { reason: String },
+    #[error(
+        "GPU work did not finish within {seconds:.0} s while {context} \
+         (slow adapter? raise FMGPU_GPU_TIMEOUT_S)"
+    )]
+    Timeout { context: String, seconds: f64 },
+    #[error("reading GPU results back failed while {context}: {message}")]
+    Readback { context: String, message: String },
+    #[error("{what} needs {needed} bytes, more than the adapter's {limit_name} ({limit} bytes)")]
+    TooLarge {
+        what: String,
+        needed: u64,
+        limit_name: &'static str,
+        limit: u64,
+    },
+    #[error("invalid GPU option {name}={value:?}: {why}")]
+    BadOption {
+        name: &'static str,
+        value: String,
+        why: &'static str,
+    },
+}
+
+fn no_adapter_message(wanted: &Option<String>, backends: &str, found: &[String]) -> String {
+    let mut s = match wanted {
+        Some(w) => {
+            format!("no GPU adapter matches {w:?} (WGPU_ADAPTER_NAME) on backends {backends}")
+        }
+        None => format!("no GPU adapter found on backends {backends}"),
+    };
+    if found.is_empty() {
+        s.push_str("; none were found at all (on Debian/Ubuntu, `apt-get install mesa-vulkan-drivers` provides lavapipe)");
+    } else {
+        s.push_str("; found: ");
+        s.push_str(&found.join(", "));
+    }
+    s
+}
 
 fn invalid(what: &'static str, detail: impl Into<String>) -> EngineError {
     EngineError::Input(InputError::Invalid {
@@ -398,6 +467,30 @@ pub enum FrameCost {
     SquaredEuclidean,
     /// min(|a − b|², |a + b|²): q and −q are one rotation (dim should be 4).
     Quaternion,
+}
+
+impl FrameCost {
+    /// The cost between frames `a` and `b` (of equal length). The DTW tile kernels inline a
+    /// fixed-width copy of the same sums for speed (`cpu::dtw::frame_cost`); this one
+    /// serves the warping paths and the lower bounds.
+    pub fn between(self, a: &[f32], b: &[f32]) -> f32 {
+        match self {
+            FrameCost::SquaredEuclidean => a.iter().zip(b).fold(0.0f32, |s, (x, y)| {
+                let e = x - y;
+                s + e * e
+            }),
+            FrameCost::Quaternion => {
+                let (mut sm, mut sp) = (0.0f32, 0.0f32);
+                for (x, y) in a.iter().zip(b) {
+                    let e = x - y;
+                    let f = x + y;
+                    sm += e * e;
+                    sp += f * f;
+                }
+                sm.min(sp)
+            }
+        }
+    }
 }
 
 /// DTW settings (builder style: `DtwOptions::new().cost(..).band(..).normalize(true)`).
@@ -763,199 +856,6 @@ fn top_k_by_rounds<B: Backend + ?Sized>(
     Ok(TopK { neighbors, stats })
 }
 
-// ---------------------------------------------------------------------------------------
-// Choosing a backend at run time
-
-/// What `--backend` asks for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum BackendChoice {
-    /// Any GPU adapter (lavapipe included); the CPU backend if there is none.
-    #[default]
-    Auto,
-    /// A GPU adapter or an error.
-    Gpu,
-    /// The CPU backend; wgpu is never touched.
-    Cpu,
-}
-
-impl FromStr for BackendChoice {
-    type Err = String;
-
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s.trim().to_ascii_lowercase().as_str() {
-            "auto" => Ok(BackendChoice::Auto),
-            "gpu" => Ok(BackendChoice::Gpu),
-            "cpu" => Ok(BackendChoice::Cpu),
-            other => Err(format!(
-                "unknown backend {other:?} (expected auto, gpu or cpu)"
-            )),
-        }
-    }
-}
-
-impl fmt::Display for BackendChoice {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            BackendChoice::Auto => "auto",
-            BackendChoice::Gpu => "gpu",
-            BackendChoice::Cpu => "cpu",
-        })
-    }
-}
-
-/// A backend chosen at run time.
-pub enum AnyBackend {
-    Gpu(GpuBackend),
-    Cpu(CpuBackend),
-}
-
-/// A reference set resident on whichever backend uploaded it.
-pub enum AnyRefs {
-    Gpu(GpuRefs),
-    Cpu(CpuRefs),
-}
-
-impl ReferenceSet for AnyRefs {
-    fn len(&self) -> usize {
-        match self {
-            AnyRefs::Gpu(r) => r.len(),
-            AnyRefs::Cpu(r) => r.len(),
-        }
-    }
-
-    fn dim(&self) -> usize {
-        match self {
-            AnyRefs::Gpu(r) => r.dim(),
-            AnyRefs::Cpu(r) => r.dim(),
-        }
-    }
-
-    fn frames_of(&self, i: usize) -> usize {
-        match self {
-            AnyRefs::Gpu(r) => r.frames_of(i),
-            AnyRefs::Cpu(r) => r.frames_of(i),
-        }
-    }
-}
-
-impl AnyBackend {
-    /// Opens the backend `choice` asks for. With `Auto` and no usable adapter this returns
-    /// the CPU backend and, as the second value, the one-line reason to warn about.
-    pub fn open(choice: BackendChoice, opts: &GpuOptions) -> Result<(AnyBackend, Option<String>)> {
-        match choice {
-            BackendChoice::Cpu => Ok((AnyBackend::Cpu(CpuBackend::new()), None)),
-            BackendChoice::Gpu => Ok((AnyBackend::Gpu(GpuBackend::open(opts)?), None)),
-            BackendChoice::Auto => match GpuBackend::open(opts) {
-                Ok(g) => Ok((AnyBackend::Gpu(g), None)),
-                Err(e) => Ok((
-                    AnyBackend::Cpu(CpuBackend::new()),
-                    Some(format!("no usable GPU ({e}); using the CPU backend")),
-                )),
-            },
-        }
-    }
-
-    pub fn as_gpu(&self) -> Option<&GpuBackend> {
-        match self {
-            AnyBackend::Gpu(g) => Some(g),
-            AnyBackend::Cpu(_) => None,
-        }
-    }
-}
-
-fn mismatch(uploaded: &'static str, used: &'static str) -> EngineError {
-    EngineError::BackendMismatch { uploaded, used }
-}
-
-/// Forwards a call to the backend that matches the reference set.
-macro_rules! with_refs {
-    ($self:expr, $refs:expr, |$b:ident, $r:ident| $body:expr) => {
-        match ($self, $refs) {
-            (AnyBackend::Gpu($b), AnyRefs::Gpu($r)) => $body,
-            (AnyBackend::Cpu($b), AnyRefs::Cpu($r)) => $body,
-            (AnyBackend::Gpu(_), AnyRefs::Cpu(_)) => Err(mismatch("cpu", "gpu")),
-            (AnyBackend::Cpu(_), AnyRefs::Gpu(_)) => Err(mismatch("gpu", "cpu")),
-        }
-    };
-}
-
-impl Backend for AnyBackend {
-    type Refs = AnyRefs;
-
-    fn name(&self) -> &'static str {
-        match self {
-            AnyBackend::Gpu(b) => b.name(),
-            AnyBackend::Cpu(b) => b.name(),
-        }
-    }
-
-    fn segment_features(&self, batch: &SegmentBatch<'_>) -> Result<Vec<SegmentFeatures>> {
-        match self {
-            AnyBackend::Gpu(b) => b.segment_features(batch),
-            AnyBackend::Cpu(b) => b.segment_features(batch),
-        }
-    }
-
-    fn class_stats(&self, table: &FeatureTable<'_>) -> Result<ClassStats> {
-        match self {
-            AnyBackend::Gpu(b) => b.class_stats(table),
-            AnyBackend::Cpu(b) => b.class_stats(table),
-        }
-    }
-
-    fn upload(&self, refs: &Trajectories) -> Result<AnyRefs> {
-        match self {
-            AnyBackend::Gpu(b) => b.upload(refs).map(AnyRefs::Gpu),
-            AnyBackend::Cpu(b) => b.upload(refs).map(AnyRefs::Cpu),
-        }
-    }
-
-    fn dtw(
-        &self,
-        queries: &Trajectories,
-        refs: &AnyRefs,
-        pairs: Pairs<'_>,
-        opts: &DtwOptions,
-    ) -> Result<Vec<f32>> {
-        with_refs!(self, refs, |b, r| b.dtw(queries, r, pairs, opts))
-    }
-
-    fn dtw_all_pairs(&self, set: &AnyRefs, opts: &DtwOptions) -> Result<Vec<f32>> {
-        with_refs!(self, set, |b, r| b.dtw_all_pairs(r, opts))
-    }
-
-    fn warping_paths(
-        &self,
-        queries: &Trajectories,
-        refs: &AnyRefs,
-        pairs: &[(u32, u32)],
-        opts: &DtwOptions,
-    ) -> Result<Vec<WarpPath>> {
-        with_refs!(self, refs, |b, r| b.warping_paths(queries, r, pairs, opts))
-    }
-
-    fn lower_bounds(
-        &self,
-        queries: &Trajectories,
-        refs: &AnyRefs,
-        opts: &DtwOptions,
-    ) -> Result<Vec<f32>> {
-        with_refs!(self, refs, |b, r| b.lower_bounds(queries, r, opts))
-    }
-
-    fn dtw_bounded(
-        &self,
-        queries: &Trajectories,
-        refs: &AnyRefs,
-        pairs: &[(u32, u32)],
-        thresholds: &[f32],
-        opts: &DtwOptions,
-    ) -> Result<Vec<f32>> {
-        with_refs!(self, refs, |b, r| b
-            .dtw_bounded(queries, r, pairs, thresholds, opts))
-    }
-}
-
 /// Checks shared by both backends' DTW entry points.
 pub fn check_dtw_inputs<R: ReferenceSet + ?Sized>(queries: &Trajectories, refs: &R) -> Result<()> {
     if !queries.is_empty() && !refs.is_empty() && queries.dim() != refs.dim() {
@@ -987,6 +887,17 @@ pub fn check_pairs(pairs: &[(u32, u32)], nq: usize, nr: usize) -> Result<()> {
             }
             .into());
         }
+    }
+    Ok(())
+}
+
+/// Checks that there is one abandoning threshold per query.
+pub fn check_thresholds(thresholds: &[f32], nq: usize) -> Result<()> {
+    if thresholds.len() != nq {
+        return Err(invalid(
+            "thresholds",
+            format!("{} thresholds for {nq} queries", thresholds.len()),
+        ));
     }
     Ok(())
 }

@@ -29,6 +29,7 @@
 //! assert_eq!(hand.segments.len(), 3); // preparation, stroke, retraction
 //! assert!(features[1].distance > 0.0);
 //! ```
+pub mod backend;
 pub mod bench_data;
 pub mod cpu;
 pub mod dataset;

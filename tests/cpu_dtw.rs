@@ -386,7 +386,7 @@ fn warping_paths_are_valid_and_cost_the_distance() {
                 }
                 let qa = &q.get(a as usize)[i as usize * 4..i as usize * 4 + 4];
                 let rb = &r.get(b as usize)[j as usize * 4..j as usize * 4 + 4];
-                sum += fmgpu::cpu::dtw::frame_cost_dyn(qa, rb, opts.cost) as f64;
+                sum += opts.cost.between(qa, rb) as f64;
             }
             assert!(
                 (sum as f32 - dist).abs() <= 1e-5 * dist + 1e-6,

@@ -6,7 +6,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use common::*;
-use fmgpu::engine::{Backend, BackendChoice, DtwOptions, EngineError, Pairs};
+use fmgpu::backend::{AnyBackend, BackendChoice};
+use fmgpu::engine::{Backend, DtwOptions, EngineError, Pairs};
 use fmgpu::gpu::{Gpu, GpuBackend, GpuError, GpuOptions};
 use fmgpu::rng::Rng;
 
@@ -30,11 +31,11 @@ fn unknown_adapter_name_is_a_typed_error_listing_the_adapters() {
         Ok(_) => panic!("an adapter matched a nonsense name"),
     }
     // The choice `gpu` turns it into an error, `auto` into the CPU backend plus a warning.
-    assert!(fmgpu::engine::AnyBackend::open(BackendChoice::Gpu, &opts).is_err());
-    let (b, warning) = fmgpu::engine::AnyBackend::open(BackendChoice::Auto, &opts).unwrap();
+    assert!(AnyBackend::open(BackendChoice::Gpu, &opts).is_err());
+    let (b, warning) = AnyBackend::open(BackendChoice::Auto, &opts).unwrap();
     assert_eq!(b.name(), "cpu");
     assert!(warning.is_some_and(|w| w.contains("CPU")));
-    let (c, w) = fmgpu::engine::AnyBackend::open(BackendChoice::Cpu, &opts).unwrap();
+    let (c, w) = AnyBackend::open(BackendChoice::Cpu, &opts).unwrap();
     assert_eq!((c.name(), w), ("cpu", None));
 }
 

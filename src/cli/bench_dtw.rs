@@ -8,9 +8,10 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 
+use fmgpu::backend::{AnyBackend, BackendChoice};
 use fmgpu::engine::{
-    select_top_k, synthetic, AnyBackend, Backend, BackendChoice, DtwOptions, FrameCost, Pairs,
-    PruneStats, ReferenceSet, Trajectories,
+    select_top_k, synthetic, Backend, DtwOptions, FrameCost, Pairs, PruneStats, ReferenceSet,
+    Trajectories,
 };
 use fmgpu::rng::Rng;
 

@@ -9,9 +9,10 @@ use clap::Args;
 use rayon::prelude::*;
 use serde::Serialize;
 
+use fmgpu::backend::AnyBackend;
 use fmgpu::dataset::{generate_take, take_list, DatasetConfig, GestureType, TakeSpec};
 use fmgpu::engine::{
-    AnyBackend, Backend, ClassStats, DtwOptions, FeatureTable, Pairs, PruneStats, SegmentBatch,
+    Backend, ClassStats, DtwOptions, FeatureTable, Pairs, PruneStats, SegmentBatch,
     SegmentFeatures, TopK, Trajectories, WarpPath,
 };
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method, SegmentEstimate};

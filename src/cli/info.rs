@@ -3,7 +3,7 @@
 use clap::Args;
 use serde::Serialize;
 
-use fmgpu::engine::AnyBackend;
+use fmgpu::backend::AnyBackend;
 use fmgpu::gpu::{list_adapters, AdapterSummary, GpuOptions, KernelLimits};
 
 use super::Globals;
@@ -40,7 +40,7 @@ pub fn run(globals: &Globals, args: &InfoArgs) -> anyhow::Result<()> {
         eprintln!("warning: {w}");
     }
     let gpu = backend.as_gpu().map(|g| g.gpu());
-    let adapters_found = if globals.backend == fmgpu::engine::BackendChoice::Cpu {
+    let adapters_found = if globals.backend == fmgpu::backend::BackendChoice::Cpu {
         Vec::new()
     } else {
         list_adapters(&opts)

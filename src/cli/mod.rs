@@ -13,7 +13,7 @@ mod inspect;
 mod segment;
 
 use clap::{Parser, Subcommand};
-use fmgpu::engine::{AnyBackend, BackendChoice};
+use fmgpu::backend::{AnyBackend, BackendChoice};
 use fmgpu::gpu::GpuOptions;
 use std::process::ExitCode;
 

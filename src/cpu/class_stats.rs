@@ -5,9 +5,6 @@ use rayon::prelude::*;
 
 use crate::engine::{ClassStats, FeatureTable};
 
-/// Lanes of one reduction (the shader's `STATS_WG`).
-pub const STATS_LANES: usize = 64;
-
 /// Σ over the lanes' strided partial sums, reduced pairwise like the shader's barrier tree.
 fn lane_sum(count: usize, lanes: usize, term: impl Fn(usize) -> f32) -> f32 {
     let mut partial = vec![0.0f32; lanes];

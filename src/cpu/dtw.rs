@@ -4,7 +4,7 @@
 //! formula, band mask and abandoning), so the compiler vectorises across the lanes.
 //! [`dtw_raw`] is the plain single-pair row sweep. Cell values do not depend on the order
 //! cells are visited, so both give the shader's numbers.
-use crate::engine::{DtwOptions, FrameCost};
+use crate::engine::{DtwOptions, FrameCost, STRIPE};
 
 /// The per-frame cost, written as in the shader: Σ (a−b)², or min(Σ (a−b)², Σ (a+b)²).
 #[inline(always)]
@@ -29,26 +29,6 @@ pub fn frame_cost<const D: usize, const QUAT: bool>(a: &[f32], b: &[f32]) -> f32
             s += e * e;
         }
         s
-    }
-}
-
-/// Runtime-dimension form of [`frame_cost`] for callers that are not hot loops.
-pub fn frame_cost_dyn(a: &[f32], b: &[f32], cost: FrameCost) -> f32 {
-    match cost {
-        FrameCost::SquaredEuclidean => a.iter().zip(b).fold(0.0f32, |s, (x, y)| {
-            let e = x - y;
-            s + e * e
-        }),
-        FrameCost::Quaternion => {
-            let (mut sm, mut sp) = (0.0f32, 0.0f32);
-            for (x, y) in a.iter().zip(b) {
-                let e = x - y;
-                let f = x + y;
-                sm += e * e;
-                sp += f * f;
-            }
-            sm.min(sp)
-        }
     }
 }
 
@@ -118,8 +98,6 @@ fn dtw_kernel<const D: usize, const QUAT: bool>(
 
 /// References per tile (a workgroup of the shader on lavapipe).
 pub const LANES: usize = 8;
-/// Reference rows per stripe (`S` in dtw.wgsl).
-pub const STRIPE: usize = 16;
 
 /// `a < b ? a : b`: the x86 `minps` rule, vectorisable (unlike `f32::min`'s NaN
 /// handling); the inputs here are never NaN.
@@ -316,7 +294,7 @@ macro_rules! by_dim_tile {
     };
 }
 
-/// [`tile_kernel`] on frames already padded to [`storage_width`] values.
+/// The tile kernel on frames already padded to [`storage_width`] values.
 pub fn dtw_tile(
     q: &[f32],
     refs: &[&[f32]; LANES],
@@ -395,7 +373,7 @@ pub fn dtw_raw(
     }
 }
 
-/// The frame width a set should be stored at for [`dtw_raw_padded`].
+/// The frame width a set is stored at for [`dtw_tile`] (see [`pad_frames`]).
 pub fn storage_width(dim: usize, cost: FrameCost) -> usize {
     compiled_width(dim, cost == FrameCost::Quaternion)
 }

@@ -2,7 +2,6 @@
 //! and its backtracked warping path (the reference), and [`directions_path`], the shader's
 //! own scheme of two rolling cost rows and a 2-bit direction per cell. Both share the
 //! tie-break: diagonal, then (i−1, j), then (i, j−1).
-use crate::cpu::dtw::frame_cost_dyn;
 use crate::engine::DtwOptions;
 
 /// Accumulated costs, row-major `n × m`; cells outside the band are +∞.
@@ -17,11 +16,9 @@ pub fn cost_matrix(q: &[f32], r: &[f32], dim: usize, opts: &DtwOptions) -> Vec<f
             if i.abs_diff(j) > w {
                 continue;
             }
-            let c = frame_cost_dyn(
-                &q[i * dim..(i + 1) * dim],
-                &r[j * dim..(j + 1) * dim],
-                opts.cost,
-            );
+            let c = opts
+                .cost
+                .between(&q[i * dim..(i + 1) * dim], &r[j * dim..(j + 1) * dim]);
             let left = if j > 0 { acc[i * m + j - 1] } else { inf };
             let up = if i > 0 { acc[(i - 1) * m + j] } else { inf };
             let diag = if i > 0 && j > 0 {
@@ -100,11 +97,9 @@ pub fn directions_path(
         for j in 0..m {
             let up = if i > 0 { rows[prev + j] } else { inf };
             let v = if i.abs_diff(j) <= w {
-                let c = frame_cost_dyn(
-                    &q[i * dim..(i + 1) * dim],
-                    &r[j * dim..(j + 1) * dim],
-                    opts.cost,
-                );
+                let c = opts
+                    .cost
+                    .between(&q[i * dim..(i + 1) * dim], &r[j * dim..(j + 1) * dim]);
                 c + left.min(up).min(diag)
             } else {
                 inf

@@ -1,9 +1,9 @@
 //! The CPU backend: the mirror of every GPU kernel, run across segments and tiles of pairs
 //! with rayon. It needs no adapter, so it is both the fallback and the reference the GPU
-//! results are checked against.
+//! results are checked against. The lower-bound kernel's mirror is `engine::bounds`,
+//! because the GPU backend falls back on it too.
 pub mod class_stats;
 pub mod dtw;
-pub mod dtw_bounds;
 pub mod dtw_path;
 pub mod features;
 
@@ -12,9 +12,11 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
+use crate::engine::bounds;
 use crate::engine::{
-    check_dtw_inputs, check_pairs, Backend, ClassStats, DtwOptions, FeatureTable, FrameCost, Pairs,
-    ReferenceSet, Result, SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
+    check_dtw_inputs, check_pairs, check_thresholds, Backend, ClassStats, DtwOptions, FeatureTable,
+    FrameCost, Pairs, ReferenceSet, Result, SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
+    STATS_LANES,
 };
 use dtw::{dtw_tile, pad_frames, storage_width, TileScratch, LANES};
 
@@ -51,7 +53,7 @@ impl CpuRefs {
         self.envelopes[aligned as usize].get_or_init(|| {
             (0..self.set.len())
                 .into_par_iter()
-                .map(|i| dtw_bounds::envelopes(self.set.get(i), self.set.dim(), aligned))
+                .map(|i| bounds::envelopes(self.set.get(i), self.set.dim(), aligned))
                 .collect()
         })
     }
@@ -192,7 +194,7 @@ impl Backend for CpuBackend {
 
     fn class_stats(&self, table: &FeatureTable<'_>) -> Result<ClassStats> {
         table.validate()?;
-        Ok(class_stats::class_stats(table, class_stats::STATS_LANES))
+        Ok(class_stats::class_stats(table, STATS_LANES))
     }
 
     fn upload(&self, refs: &Trajectories) -> Result<CpuRefs> {
@@ -313,7 +315,7 @@ impl Backend for CpuBackend {
             .into_par_iter()
             .map(|k| {
                 let (q, r) = (k / nr, k % nr);
-                dtw_bounds::lower_bound(queries.get(q), refs.set.get(r), &envs[r], dim, opts)
+                bounds::lower_bound(queries.get(q), refs.set.get(r), &envs[r], dim, opts)
             })
             .collect())
     }
@@ -331,16 +333,4 @@ impl Backend for CpuBackend {
         check_thresholds(thresholds, queries.len())?;
         Ok(raw_pairs(queries, refs, pairs, Some(thresholds), opts))
     }
-}
-
-/// One threshold per query.
-pub(crate) fn check_thresholds(thresholds: &[f32], nq: usize) -> Result<()> {
-    if thresholds.len() != nq {
-        return Err(crate::engine::InputError::Invalid {
-            what: "thresholds",
-            detail: format!("{} thresholds for {nq} queries", thresholds.len()),
-        }
-        .into());
-    }
-    Ok(())
 }

@@ -3,7 +3,7 @@
 //! input-aligned finger motion of every segment.
 //!
 //! ```no_run
-//! use fmgpu::engine::{AnyBackend, BackendChoice};
+//! use fmgpu::backend::{AnyBackend, BackendChoice};
 //! use fmgpu::estimate::pipeline::{EstimateOptions, Estimator};
 //! use fmgpu::gpu::GpuOptions;
 //! use fmgpu::library::Library;

@@ -2,8 +2,7 @@
 //! (class, feature) and unpacks count, mean and standard deviation.
 use bytemuck::{Pod, Zeroable};
 
-use crate::cpu::class_stats::STATS_LANES;
-use crate::engine::{ClassStats, EngineError, FeatureTable};
+use crate::engine::{ClassStats, EngineError, FeatureTable, STATS_LANES};
 use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource};
 
 pub(crate) const STATS_SHADER: ShaderSource = ShaderSource {

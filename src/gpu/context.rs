@@ -6,6 +6,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
+pub use crate::engine::GpuError;
+
 /// Poll timeout when neither the options nor `FMGPU_GPU_TIMEOUT_S` say otherwise. Generous
 /// because lavapipe on two busy cores can take minutes for a large batch; it only exists so
 /// that a wedged driver cannot hang the program forever.
@@ -14,66 +16,6 @@ pub const DEFAULT_POLL_TIMEOUT: Duration = Duration::from_secs(600);
 /// The smallest `max_buffer_size` a device is opened with, whatever the overrides say:
 /// the DTW kernels bind a fixed 64 KiB uniform block of query frames.
 const MIN_DEVICE_BUFFER: u64 = 64 * 1024;
-
-/// Everything that can go wrong on the GPU side, with enough context to act on.
-#[derive(Debug, thiserror::Error)]
-pub enum GpuError {
-    #[error("{}", no_adapter_message(.wanted, .backends, .found))]
-    NoAdapter {
-        /// The `WGPU_ADAPTER_NAME` (or option) substring that nothing matched, if any.
-        wanted: Option<String>,
-        /// The backends that were searched, as wgpu names them.
-        backends: String,
-        /// Every adapter found, described as "name (backend, device type)".
-        found: Vec<String>,
-    },
-    #[error("could not open a device on adapter {adapter:?}: {message}")]
-    RequestDevice { adapter: String, message: String },
-    #[error("GPU validation error while {context}: {message}")]
-    Validation { context: String, message: String },
-    #[error("GPU out of memory while {context}: {message}")]
-    OutOfMemory { context: String, message: String },
-    #[error("GPU internal error while {context}: {message}")]
-    Internal { context: String, message: String },
-    #[error("the GPU device was lost ({reason}); recreate the context")]
-    DeviceLost { reason: String },
-    #[error(
-        "GPU work did not finish within {seconds:.0} s while {context} \
-         (slow adapter? raise FMGPU_GPU_TIMEOUT_S)"
-    )]
-    Timeout { context: String, seconds: f64 },
-    #[error("reading GPU results back failed while {context}: {message}")]
-    Readback { context: String, message: String },
-    #[error("{what} needs {needed} bytes, more than the adapter's {limit_name} ({limit} bytes)")]
-    TooLarge {
-        what: String,
-        needed: u64,
-        limit_name: &'static str,
-        limit: u64,
-    },
-    #[error("invalid GPU option {name}={value:?}: {why}")]
-    BadOption {
-        name: &'static str,
-        value: String,
-        why: &'static str,
-    },
-}
-
-fn no_adapter_message(wanted: &Option<String>, backends: &str, found: &[String]) -> String {
-    let mut s = match wanted {
-        Some(w) => {
-            format!("no GPU adapter matches {w:?} (WGPU_ADAPTER_NAME) on backends {backends}")
-        }
-        None => format!("no GPU adapter found on backends {backends}"),
-    };
-    if found.is_empty() {
-        s.push_str("; none were found at all (on Debian/Ubuntu, `apt-get install mesa-vulkan-drivers` provides lavapipe)");
-    } else {
-        s.push_str("; found: ");
-        s.push_str(&found.join(", "));
-    }
-    s
-}
 
 /// Lower limits than the adapter's, so tests can force the chunked code paths.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]

@@ -9,9 +9,10 @@ use std::sync::{Arc, Mutex};
 use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
 
-use crate::cpu::dtw::STRIPE;
-use crate::cpu::dtw_bounds::{envelopes, ENVELOPE_BLOCK};
-use crate::engine::{DtwOptions, EngineError, FrameCost, ReferenceSet, Trajectories};
+use crate::engine::bounds::envelopes;
+use crate::engine::{
+    DtwOptions, EngineError, FrameCost, ReferenceSet, Trajectories, ENVELOPE_BLOCK, STRIPE,
+};
 use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource, LOOP_BUDGET};
 
 pub(crate) const DTW_SHADER: ShaderSource = ShaderSource {

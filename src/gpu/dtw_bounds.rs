@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use crate::cpu::dtw_bounds::{envelopes, lower_bound, ENVELOPE_BLOCK};
+use crate::engine::bounds::{envelopes, lower_bound, ENVELOPE_BLOCK};
 use crate::engine::{DtwOptions, FrameCost, ReferenceSet, Trajectories};
 use crate::gpu::context::{Gpu, GpuError, ShaderSource};
 use crate::gpu::dtw::{BlockInfo, GpuRefs};
@@ -56,7 +56,7 @@ fn bound_steps(n: usize, min_len: usize, max_len: usize, dim: usize, opts: &DtwO
     n * (1 + 2 * d + b * (1 + d)) + 3 * d
 }
 
-/// Recomputes with the CPU mirror (the same boxes) every bound of `lbs` (queries × refs,
+/// Recomputes with the plain-Rust bound of `engine::bounds` (the same boxes) every bound of `lbs` (queries × refs,
 /// original order) whose tile the kernel could not finish within the loop budget: lavapipe
 /// silently ends an invocation's loops after 65,535 iterations, and a long banded pair's
 /// window boxes are unions of many envelope blocks. Rare, and cheap next to the DTW the

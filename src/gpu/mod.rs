@@ -14,10 +14,10 @@ pub use context::{
 };
 pub use dtw::GpuRefs;
 
-use crate::cpu::check_thresholds;
 use crate::engine::{
-    check_dtw_inputs, check_pairs, Backend, ClassStats, DtwOptions, EngineError, FeatureTable,
-    Pairs, ReferenceSet, Result, SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
+    check_dtw_inputs, check_pairs, check_thresholds, Backend, ClassStats, DtwOptions, EngineError,
+    FeatureTable, InputError, Pairs, ReferenceSet, Result, SegmentBatch, SegmentFeatures,
+    Trajectories, WarpPath,
 };
 use dtw::TileKernel;
 
@@ -46,7 +46,7 @@ impl GpuBackend {
 
     fn check_owner(&self, refs: &GpuRefs) -> Result<()> {
         if refs.owner != Arc::as_ptr(&self.gpu) as usize {
-            return Err(EngineError::Input(crate::engine::InputError::Invalid {
+            return Err(EngineError::Input(InputError::Invalid {
                 what: "reference set",
                 detail: "was uploaded to a different GPU context".into(),
             }));

@@ -2,15 +2,10 @@
 //! lone CR, a BOM, `mixamorig:` names, motion lines wrapped anywhere). Every problem comes back
 //! as a typed [`BvhError`] with line and column; no input makes it panic, hang or allocate far
 //! beyond its own size.
-use super::skeleton::{Bvh, Channel, Joint, Motion, Skeleton};
+use super::skeleton::{Bvh, Channel, Joint, Motion, Skeleton, MAX_DEPTH};
 use glam::Vec3;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-
-/// Deepest joint nesting accepted (a root alone is depth 1). Human rigs stay under 20 levels;
-/// the limit keeps recursive consumers of a skeleton (the writer among them) off the end of
-/// the stack.
-pub const MAX_DEPTH: usize = 1024;
 
 /// A joint has at most the six distinct BVH channels.
 const MAX_CHANNELS: usize = 6;

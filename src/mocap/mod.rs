@@ -7,7 +7,7 @@ pub mod hand;
 pub mod skeleton;
 pub mod units;
 
-pub use bvh::{parse_bvh, read_bvh, BvhError, BvhErrorKind, BvhReadError, MAX_DEPTH};
+pub use bvh::{parse_bvh, read_bvh, BvhError, BvhErrorKind, BvhReadError};
 pub use bvh_write::{bvh_to_string, write_bvh, WriteOptions};
 pub use fk::{
     euler_to_quat, global_pose, global_poses, local_transform, quat_to_euler, EulerOrder, FkError,
@@ -17,5 +17,5 @@ pub use hand::{
     detect_hands, find_hands, load_hand_map, Convention, HandMap, HandMapError, HandMapFile,
     HandPart, HandSide, HandSpec, Hands,
 };
-pub use skeleton::{Bvh, Channel, InvalidBvh, Joint, Motion, Skeleton};
+pub use skeleton::{Bvh, Channel, InvalidBvh, Joint, Motion, Skeleton, MAX_DEPTH};
 pub use units::{convert_units, scale_lengths, LengthUnit, UnitError};

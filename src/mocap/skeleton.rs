@@ -2,6 +2,11 @@
 //! frames of channel values. Every reader, writer and FK routine works on these types.
 use glam::Vec3;
 
+/// Deepest joint nesting accepted (a root alone is depth 1), by the parser and by
+/// [`Bvh::validate`]. Human rigs stay under 20 levels; the limit keeps recursive consumers
+/// of a skeleton (the writer among them) off the end of the stack.
+pub const MAX_DEPTH: usize = 1024;
+
 /// One animated degree of freedom of a joint, as named on a BVH `CHANNELS` line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Channel {
@@ -165,7 +170,7 @@ impl Bvh {
                 return bad(format!("joint {:?} comes before its parent", j.name));
             }
             depth[i] = j.parent.map_or(1, |p| depth[p] + 1);
-            if depth[i] > super::bvh::MAX_DEPTH {
+            if depth[i] > MAX_DEPTH {
                 return bad(format!(
                     "joint {:?} is nested deeper than BVH readers accept",
                     j.name

@@ -1,6 +1,8 @@
-//! CPU mirror of `shaders/dtw_bounds.wgsl`: lower bounds of the DTW cost, max(LB_Kim,
-//! LB_Keogh), and the per-reference envelopes they use. The envelopes are built on the
-//! host for both backends (at upload), so both bound with the same boxes.
+//! Lower bounds of the DTW cost, max(LB_Kim, LB_Keogh), and the per-reference envelopes
+//! they use, in plain Rust: the CPU backend's bound kernel (the mirror of
+//! `shaders/dtw_bounds.wgsl`), and the GPU backend's fallback for the pairs its kernel
+//! cannot finish under the driver's loop limit. Both backends build the envelopes with
+//! [`envelopes`] at upload, so both bound with the same boxes.
 use crate::engine::{DtwOptions, FrameCost, MAX_DIM};
 
 /// Frames per envelope block: LB_Keogh's window box for a row is the union of the blocks
@@ -93,7 +95,7 @@ pub fn lower_bound(q: &[f32], r: &[f32], env: &[f32], dim: usize, opts: &DtwOpti
     fn frame(x: &[f32], i: usize, dim: usize) -> &[f32] {
         &x[i * dim..(i + 1) * dim]
     }
-    let cost = |a: &[f32], b: &[f32]| crate::cpu::dtw::frame_cost_dyn(a, b, opts.cost);
+    let cost = |a: &[f32], b: &[f32]| opts.cost.between(a, b);
     // LB_Kim: the first and the last cell lie on every path (one cell if both are 1 frame).
     let mut kim = cost(frame(q, 0, dim), frame(r, 0, dim));
     if n > 1 || m > 1 {
