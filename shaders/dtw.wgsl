@@ -16,7 +16,8 @@
 // LP_MAX_TGSI_LOOP_ITERATIONS, one counter shared by every loop of the invocation and by
 // the lanes of its SIMD group), without any error. A probe loop at the end notices when
 // that happened anyway, and the lane reports TRUNCATED instead of a cost.
-// CPU mirror: src/cpu/dtw.rs. Host side: src/gpu/dtw.rs.
+// CPU mirror: src/cpu/dtw.rs. Host side: src/gpu/dtw.rs. Compiled after
+// shared/dtw_layout.wgsl (DtwParams, QueryInfo, BlockInfo, the tile format, bindings).
 
 override WG: u32 = 8u;               // lanes per workgroup = references per block
 override D: u32 = 4u;                // values per frame (≤ MAXD)
@@ -26,13 +27,9 @@ override ROW_IN_SCRATCH: bool = false;
 override QUERY_IN_STORAGE: bool = false; // queries too long for `qdata` are read from `query_data`
 override RESUMABLE: bool = false;    // lane state and rows live in `scratch` across dispatches
 
-const S: u32 = 16u;                  // reference rows per stripe (`cell` is called S times)
-const MAXD: u32 = 16u;
+// Reference rows per stripe (`cell` is called S times). twin: engine::STRIPE
+const S: u32 = 16u;
 const MAXM: u32 = 256u;              // longest query the private row buffer holds
-const QCAP: u32 = 4096u;             // vec4s in `qdata` (64 KiB, the WebGPU minimum)
-const NO_BAND: i32 = 0x3fffffff;
-const NONE: u32 = 0xffffffffu;       // an idle lane of a packed tile
-const TILE_HEADER: u32 = 4u;         // packed tile: query, max_len, min_len, unused, then lanes
 
 // A lane's state between dispatches (RESUMABLE): STATE_WORDS values per lane in `scratch`,
 // lane-interleaved, before the rows. twin: gpu::dtw::STATE_WORDS
@@ -52,57 +49,7 @@ const F_TRUNCATED: u32 = 4u;         // the driver cut a dispatch short; `out` s
 const PENDING: f32 = -1.0;           // more dispatches to come
 const TRUNCATED: f32 = -2.0;         // the driver ended the invocation's loops early
 
-// twin: gpu::dtw::DtwParams
-struct DtwParams {
-    n_tiles: u32,        // tiles in this dispatch
-    grid: u32,           // 1: tile t is query q0 + t / n_blocks against block t % n_blocks;
-                         // 0: tile t is packed in `tiles` (a query and one reference per lane)
-    q0: u32,
-    n_blocks: u32,
-    band: i32,           // band half-width in frames (used when BANDED)
-    use_threshold: u32,  // 1: abandon a pair once a whole stripe row exceeds its threshold
-    ref_stride: u32,     // lanes of the reference layout (= WG)
-    scratch_cols: u32,   // columns per tile in `scratch` (ROW_IN_SCRATCH or RESUMABLE)
-    inf: f32,            // +infinity (WGSL has no literal for it)
-    budget: i32,         // loop steps per lane and dispatch (RESUMABLE)
-    col_cost: i32,       // steps charged per column ...
-    stripe_cost: i32,    // ... and per stripe entered (loading its rows)
-    rows_at: u32,        // index of the first row value in `scratch`
-    probe: u32,          // trip count of the probe loop (2)
-    _pad0: u32,
-    _pad1: u32,
-}
-
-// twin: gpu::dtw::QueryInfo
-struct QueryInfo {
-    base: u32,           // index of frame 0, value 0 in `qdata` (or `query_data`)
-    len: u32,            // frames
-    _pad: u32,
-    threshold: f32,      // raw cost above which the pair may be abandoned
-}
-
-// twin: gpu::dtw::BlockInfo
-struct BlockInfo {
-    base: u32,           // index of (frame 0, value 0, lane 0) in `ref_data`
-    first: u32,          // index of lane 0 in `ref_len`
-    min_len: u32,        // shortest real reference of the block
-    max_len: u32,        // frames stored per lane
-    env_base: u32,       // index of lane 0's first envelope value (bounds kernel)
-    _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
-}
-
-@group(0) @binding(0) var<uniform> params: DtwParams;
-@group(0) @binding(1) var<storage, read> ref_data: array<f32>;
-@group(0) @binding(2) var<storage, read> blocks: array<BlockInfo>;
-@group(0) @binding(3) var<storage, read> ref_len: array<u32>;
-@group(0) @binding(4) var<storage, read> query_data: array<f32>;
-@group(0) @binding(5) var<storage, read> queries: array<QueryInfo>;
-@group(0) @binding(6) var<storage, read> tiles: array<u32>;
-@group(0) @binding(7) var<storage, read_write> out: array<f32>;
 @group(0) @binding(8) var<storage, read_write> scratch: array<f32>;
-@group(0) @binding(9) var<uniform> qdata: array<vec4<f32>, QCAP>;
 
 fn query_value(e: u32) -> f32 {
     if QUERY_IN_STORAGE {

@@ -3,7 +3,8 @@
 // LB_Keogh boxes come from per-reference envelopes of ENVELOPE_BLOCK frames built on the
 // host; a row's window box is the union of the envelope blocks the window touches.
 // Query frames come from the same uniform block as in dtw.wgsl (see there for why).
-// CPU mirror: src/cpu/dtw_bounds.rs. Host side: src/gpu/dtw_bounds.rs.
+// CPU mirror: src/engine/bounds.rs. Host side: src/gpu/dtw_bounds.rs. Compiled after
+// shared/dtw_layout.wgsl (DtwParams, QueryInfo, BlockInfo, the tile format, bindings).
 
 override WG: u32 = 8u;
 override D: u32 = 4u;
@@ -11,59 +12,7 @@ override QUAT: bool = false;
 override BANDED: bool = false;
 override QUERY_IN_STORAGE: bool = false;
 
-const EB: u32 = 4u;                  // ENVELOPE_BLOCK
-const MAXD: u32 = 16u;
-const NO_BAND: i32 = 0x3fffffff;
-const QCAP: u32 = 4096u;
-const NONE: u32 = 0xffffffffu;
-const TILE_HEADER: u32 = 4u;
-
-// twin: gpu::dtw::DtwParams (same block as dtw.wgsl; unused fields stay zero)
-struct BoundParams {
-    n_tiles: u32,
-    grid: u32,
-    q0: u32,
-    n_blocks: u32,
-    band: i32,
-    use_threshold: u32,
-    ref_stride: u32,
-    scratch_cols: u32,
-    inf: f32,
-    _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
-}
-
-// twin: gpu::dtw::QueryInfo
-struct QueryInfo {
-    base: u32,
-    len: u32,
-    _pad: u32,
-    threshold: f32,
-}
-
-// twin: gpu::dtw::BlockInfo
-struct BlockInfo {
-    base: u32,
-    first: u32,
-    min_len: u32,
-    max_len: u32,
-    env_base: u32,
-    _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
-}
-
-@group(0) @binding(0) var<uniform> params: BoundParams;
-@group(0) @binding(1) var<storage, read> ref_data: array<f32>;
-@group(0) @binding(2) var<storage, read> blocks: array<BlockInfo>;
-@group(0) @binding(3) var<storage, read> ref_len: array<u32>;
-@group(0) @binding(4) var<storage, read> query_data: array<f32>;
-@group(0) @binding(5) var<storage, read> queries: array<QueryInfo>;
-@group(0) @binding(6) var<storage, read> tiles: array<u32>;
-@group(0) @binding(7) var<storage, read_write> out: array<f32>;
 @group(0) @binding(8) var<storage, read> env: array<f32>;
-@group(0) @binding(9) var<uniform> qdata: array<vec4<f32>, QCAP>;
 
 fn qv(q: QueryInfo, i: u32, d: u32) -> f32 {
     let e = q.base + i * D + d;

@@ -1,5 +1,6 @@
-//! Every WGSL file under shaders/ must parse and validate with naga, with no adapter
-//! needed; a broken shader must fail with naga's diagnostic.
+//! Every shader the crate compiles (the WGSL files under shaders/, shared includes in
+//! front) must parse and validate with naga, with no adapter needed; a broken shader must
+//! fail with naga's diagnostic.
 use std::path::Path;
 
 fn validate(source: &str, path: &str) -> Result<(), String> {
@@ -17,36 +18,45 @@ fn validate(source: &str, path: &str) -> Result<(), String> {
 
 #[test]
 fn every_shader_validates() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
-    let mut names = Vec::new();
-    for entry in std::fs::read_dir(&dir).expect("shaders/ exists") {
-        let path = entry.expect("readable entry").path();
-        if path.extension().is_some_and(|e| e == "wgsl") {
-            let source = std::fs::read_to_string(&path).expect("readable shader");
-            let shown = path.display().to_string();
-            if let Err(diag) = validate(&source, &shown) {
-                panic!("{shown} does not validate:\n{diag}");
-            }
-            names.push(
-                path.file_name()
-                    .unwrap_or_default()
-                    .to_string_lossy()
-                    .into_owned(),
-            );
+    // As the crate compiles them: shared includes in front.
+    let sources = fmgpu::gpu::layout::shader_sources();
+    for s in &sources {
+        if let Err(diag) = validate(s.source, s.name) {
+            panic!("{} does not validate:\n{diag}", s.name);
         }
     }
-    names.sort();
-    // The kernels the crate compiles in; a missing file would otherwise pass silently.
-    for want in [
-        "class_stats.wgsl",
-        "dtw.wgsl",
-        "dtw_bounds.wgsl",
-        "dtw_path.wgsl",
-        "features.wgsl",
-    ] {
+    // Every kernel under shaders/ is compiled in, and every file under shaders/shared/ is
+    // included by one of them; a file left out would otherwise pass silently.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    let wgsl_in = |dir: &Path| -> Vec<std::path::PathBuf> {
+        let mut out: Vec<_> = std::fs::read_dir(dir)
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+            .map(|e| e.expect("readable entry").path())
+            .filter(|p| p.extension().is_some_and(|e| e == "wgsl"))
+            .collect();
+        out.sort();
+        out
+    };
+    let kernels = wgsl_in(&dir);
+    assert_eq!(kernels.len(), 5, "{kernels:?}");
+    for path in &kernels {
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        let text = std::fs::read_to_string(path).expect("readable shader");
         assert!(
-            names.iter().any(|n| n == want),
-            "{want} missing from {names:?}"
+            sources
+                .iter()
+                .any(|s| s.name == name && s.source.ends_with(&text)),
+            "{name} is not compiled in as written"
+        );
+    }
+    let shared = wgsl_in(&dir.join("shared"));
+    assert!(!shared.is_empty());
+    for path in &shared {
+        let text = std::fs::read_to_string(path).expect("readable shader");
+        assert!(
+            sources.iter().any(|s| s.source.starts_with(&text)),
+            "{} is included by no shader",
+            path.display()
         );
     }
 }

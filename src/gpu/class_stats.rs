@@ -4,6 +4,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::engine::{ClassStats, EngineError, FeatureTable, STATS_LANES};
 use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource};
+use crate::gpu::layout::{struct_twin, StructTwin};
 
 pub(crate) const STATS_SHADER: ShaderSource = ShaderSource {
     name: "class_stats.wgsl",
@@ -29,6 +30,30 @@ struct StatsOut {
     mean: f32,
     std: f32,
     _pad: u32,
+}
+
+/// The twins of class_stats.wgsl's structs.
+pub(crate) fn struct_twins() -> Vec<StructTwin> {
+    vec![
+        struct_twin!(
+            STATS_SHADER,
+            StatsParams {
+                n_classes,
+                n_features,
+                cell_offset,
+                n_cells,
+            }
+        ),
+        struct_twin!(
+            STATS_SHADER,
+            StatsOut {
+                count,
+                mean,
+                std => ["stdev"],
+                _pad,
+            }
+        ),
+    ]
 }
 
 /// Lanes of one reduction: the CPU mirror's width (so both sum in the same order), cut to

@@ -10,22 +10,35 @@ use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
 
 use crate::engine::bounds::envelopes;
+use crate::engine::MAX_DIM;
 use crate::engine::{
     DtwOptions, EngineError, FrameCost, ReferenceSet, Trajectories, ENVELOPE_BLOCK, STRIPE,
 };
 use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource, LOOP_BUDGET};
+use crate::gpu::layout::{const_twin, struct_twin, ConstTwin, StructTwin};
+
+/// The layout `dtw.wgsl` and `dtw_bounds.wgsl` share (the twins below), put in front of each.
+macro_rules! with_dtw_layout {
+    ($shader:literal) => {
+        concat!(
+            include_str!("../../shaders/shared/dtw_layout.wgsl"),
+            include_str!(concat!("../../shaders/", $shader))
+        )
+    };
+}
+pub(crate) use with_dtw_layout;
 
 pub(crate) const DTW_SHADER: ShaderSource = ShaderSource {
     name: "dtw.wgsl",
-    source: include_str!("../../shaders/dtw.wgsl"),
+    source: with_dtw_layout!("dtw.wgsl"),
 };
 
 /// The longest reference the shader's private row buffer holds (`MAXM` in dtw.wgsl);
 /// longer ones use the scratch-buffer variant.
 pub(crate) const SHADER_MAXM: u32 = 256;
 
-/// twin: `DtwParams` in shaders/dtw.wgsl (also the bounds kernel's `BoundParams`, which
-/// reads the fields up to `inf`).
+/// twin: `DtwParams` in shaders/shared/dtw_layout.wgsl (the bounds kernel reads the fields
+/// up to `inf`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 pub(crate) struct DtwParams {
@@ -46,7 +59,7 @@ pub(crate) struct DtwParams {
     pub _pad: [u32; 2],
 }
 
-/// twin: `QueryInfo` in shaders/dtw.wgsl and dtw_bounds.wgsl.
+/// twin: `QueryInfo` in shaders/shared/dtw_layout.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 pub(crate) struct QueryInfo {
@@ -59,7 +72,7 @@ pub(crate) struct QueryInfo {
 /// Floats in the shaders' uniform query block `qdata` (`QCAP` vec4s = 64 KiB).
 pub(crate) const QUERY_BLOCK_FLOATS: usize = 4096 * 4;
 
-/// twin: `BlockInfo` in shaders/dtw.wgsl and dtw_bounds.wgsl.
+/// twin: `BlockInfo` in shaders/shared/dtw_layout.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 pub(crate) struct BlockInfo {
@@ -69,6 +82,74 @@ pub(crate) struct BlockInfo {
     pub max_len: u32,
     pub env_base: u32,
     pub _pad: [u32; 3],
+}
+
+/// The twins of shared/dtw_layout.wgsl's structs, as `shader` (which includes it) sees them.
+pub(crate) fn struct_twins(shader: ShaderSource) -> Vec<StructTwin> {
+    vec![
+        struct_twin!(
+            shader,
+            DtwParams {
+                n_tiles,
+                grid,
+                q0,
+                n_blocks,
+                band,
+                use_threshold,
+                ref_stride,
+                scratch_cols,
+                inf,
+                budget,
+                col_cost,
+                stripe_cost,
+                rows_at,
+                probe,
+                _pad,
+            }
+        ),
+        struct_twin!(
+            shader,
+            QueryInfo {
+                base,
+                len,
+                _pad,
+                threshold
+            }
+        ),
+        struct_twin!(
+            shader,
+            BlockInfo {
+                base,
+                first,
+                min_len,
+                max_len,
+                env_base,
+                _pad,
+            }
+        ),
+    ]
+}
+
+/// The twins of shared/dtw_layout.wgsl's constants, as `shader` (which includes it) sees them.
+pub(crate) fn shared_constant_twins(shader: ShaderSource) -> Vec<ConstTwin> {
+    vec![
+        const_twin!(shader, "MAXD", MAX_DIM),
+        const_twin!(shader, "QCAP", QUERY_BLOCK_FLOATS / 4),
+        const_twin!(shader, "NONE", NONE),
+        const_twin!(shader, "TILE_HEADER", TILE_HEADER),
+        const_twin!(shader, "EB", ENVELOPE_BLOCK),
+    ]
+}
+
+/// The twins of dtw.wgsl's own constants.
+pub(crate) fn constant_twins() -> Vec<ConstTwin> {
+    vec![
+        const_twin!(DTW_SHADER, "S", STRIPE),
+        const_twin!(DTW_SHADER, "MAXM", SHADER_MAXM),
+        const_twin!(DTW_SHADER, "STATE_WORDS", STATE_WORDS),
+        const_twin!(DTW_SHADER, "PENDING", PENDING),
+        const_twin!(DTW_SHADER, "TRUNCATED", TRUNCATED),
+    ]
 }
 
 /// A contiguous run of blocks that fits one binding.

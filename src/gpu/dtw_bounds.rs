@@ -9,11 +9,11 @@ use rayon::prelude::*;
 use crate::engine::bounds::{envelopes, lower_bound, ENVELOPE_BLOCK};
 use crate::engine::{DtwOptions, FrameCost, ReferenceSet, Trajectories};
 use crate::gpu::context::{Gpu, GpuError, ShaderSource};
-use crate::gpu::dtw::{BlockInfo, GpuRefs};
+use crate::gpu::dtw::{with_dtw_layout, BlockInfo, GpuRefs};
 
 pub(crate) const BOUNDS_SHADER: ShaderSource = ShaderSource {
     name: "dtw_bounds.wgsl",
-    source: include_str!("../../shaders/dtw_bounds.wgsl"),
+    source: with_dtw_layout!("dtw_bounds.wgsl"),
 };
 
 pub(crate) fn pipeline(

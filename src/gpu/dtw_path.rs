@@ -9,6 +9,7 @@ use bytemuck::{Pod, Zeroable};
 use crate::engine::{DtwOptions, EngineError, FrameCost, Trajectories, WarpPath};
 use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource, LOOP_BUDGET};
 use crate::gpu::dtw::{upload_queries, GpuRefs, QueryChunk};
+use crate::gpu::layout::{const_twin, struct_twin, ConstTwin, StructTwin};
 
 pub(crate) const PATH_SHADER: ShaderSource = ShaderSource {
     name: "dtw_path.wgsl",
@@ -60,6 +61,50 @@ struct PathState {
 
 /// `PathState::phase` of a finished pair (`DONE` in the shader).
 const DONE: u32 = 2;
+
+/// The twins of dtw_path.wgsl's structs.
+pub(crate) fn struct_twins() -> Vec<StructTwin> {
+    vec![
+        struct_twin!(
+            PATH_SHADER,
+            PathParams {
+                n_pairs,
+                band,
+                inf,
+                budget,
+            }
+        ),
+        struct_twin!(
+            PATH_SHADER,
+            PathPair {
+                q_base,
+                q_len,
+                q_stride,
+                r_base,
+                r_len,
+                r_stride,
+                dir_base,
+                row_base,
+                path_base,
+            }
+        ),
+        struct_twin!(
+            PATH_SHADER,
+            PathState {
+                phase,
+                i,
+                j,
+                len,
+                cost
+            }
+        ),
+    ]
+}
+
+/// The twins of dtw_path.wgsl's constants.
+pub(crate) fn constant_twins() -> Vec<ConstTwin> {
+    vec![const_twin!(PATH_SHADER, "DONE", DONE)]
+}
 
 /// What one pair needs in each of the chunk's buffers.
 #[derive(Clone, Copy, Debug, Default)]

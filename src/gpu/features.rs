@@ -6,6 +6,7 @@ use glam::Quat;
 
 use crate::engine::{EngineError, FrameRange, SegmentBatch, SegmentFeatures};
 use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource};
+use crate::gpu::layout::{const_twin, struct_twin, ConstTwin, StructTwin};
 
 /// Values per segment of the kernel's resumable state (`STATE_WORDS` in features.wgsl).
 const STATE_WORDS: u64 = 16;
@@ -38,6 +39,39 @@ struct FeatureOut {
     /// 1 once the kernel has finished the segment.
     done: f32,
     _pad: [f32; 2],
+}
+
+/// The twins of features.wgsl's structs.
+pub(crate) fn struct_twins() -> Vec<StructTwin> {
+    vec![
+        struct_twin!(
+            FEATURES_SHADER,
+            FeatureParams {
+                n_segments,
+                fps,
+                budget,
+                _pad,
+            }
+        ),
+        struct_twin!(
+            FEATURES_SHADER,
+            FeatureOut {
+                distance,
+                q => ["qx", "qy", "qz", "qw"],
+                mean_speed,
+                mean_angular_speed,
+                mean_acceleration,
+                mean_angular_acceleration,
+                done,
+                _pad,
+            }
+        ),
+    ]
+}
+
+/// The twins of features.wgsl's constants.
+pub(crate) fn constant_twins() -> Vec<ConstTwin> {
+    vec![const_twin!(FEATURES_SHADER, "STATE_WORDS", STATE_WORDS)]
 }
 
 /// Invocations per workgroup: a few subgroups' worth, since segments are independent.

@@ -6,6 +6,7 @@ pub mod dtw;
 pub mod dtw_bounds;
 pub mod dtw_path;
 pub mod features;
+pub mod layout;
 
 use std::sync::Arc;
 
