@@ -979,3 +979,20 @@ pub mod synthetic {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_adapter_message_lists_what_was_found() {
+        let e = GpuError::NoAdapter {
+            wanted: Some("radeon".into()),
+            backends: "VULKAN".into(),
+            found: vec!["llvmpipe (LLVM 15) (Vulkan, Cpu)".into()],
+        };
+        let m = e.to_string();
+        assert!(m.contains("\"radeon\"") && m.contains("VULKAN"), "{m}");
+        assert!(m.contains("found: llvmpipe"), "{m}");
+    }
+}

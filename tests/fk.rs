@@ -1,5 +1,6 @@
-//! Forward kinematics against poses worked out by hand and against an independent f64
-//! reference (explicit 3×3 rotation matrices multiplied in the listed channel order).
+//! Forward kinematics against poses worked out by hand and against independent f64
+//! references: explicit 3×3 rotation matrices multiplied in the listed channel order, and
+//! for every FK entry point 4×4 homogeneous matrices built channel by channel.
 use fmgpu::mocap::{
     euler_to_quat, global_pose, global_poses, local_transform, quat_to_euler, scale_lengths, Bvh,
     Channel, EulerOrder, FkError, FkOptions, FkPlan, Joint, LengthUnit, Motion, Skeleton,
@@ -483,8 +484,107 @@ fn random_skeletons_match_the_reference() {
     }
 }
 
+// A second reference, for every FK entry point: 4×4 homogeneous matrices in f64, one per
+// rotation channel in CHANNELS order, after the translation (the OFFSET with the position
+// channels' axes replaced by their values), multiplied down the chain.
+
+type M4 = [[f64; 4]; 4];
+
+fn mul4(a: &M4, b: &M4) -> M4 {
+    let mut m = [[0.0; 4]; 4];
+    for (i, row) in m.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = (0..4).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    m
+}
+
+fn translation4(t: V3) -> M4 {
+    [
+        [1.0, 0.0, 0.0, t[0]],
+        [0.0, 1.0, 0.0, t[1]],
+        [0.0, 0.0, 1.0, t[2]],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+}
+
+/// Right-handed rotation about `axis` (0 = x) by `deg` degrees, as a 4×4 matrix.
+fn rotation4(axis: usize, deg: f64) -> M4 {
+    let (s, c) = deg.to_radians().sin_cos();
+    let r3 = match axis {
+        0 => [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]],
+        1 => [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]],
+        _ => [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
+    };
+    let mut m = translation4([0.0; 3]);
+    for i in 0..3 {
+        m[i][..3].copy_from_slice(&r3[i]);
+    }
+    m
+}
+
+/// The joint's matrix relative to its parent for one frame.
+fn local4(joint: &Joint, values: &[f32]) -> M4 {
+    let mut t = v3(joint.offset);
+    for (k, c) in joint.channels.iter().enumerate() {
+        if !c.is_rotation() {
+            t[c.axis()] = values[joint.first_channel + k] as f64;
+        }
+    }
+    let mut m = translation4(t);
+    for (k, c) in joint.channels.iter().enumerate() {
+        if c.is_rotation() {
+            m = mul4(
+                &m,
+                &rotation4(c.axis(), values[joint.first_channel + k] as f64),
+            );
+        }
+    }
+    m
+}
+
+/// World matrices of every joint for one frame, and each joint's reach: the summed length
+/// of the translations down its chain, which bounds |world position| and sets the scale
+/// of its rounding error.
+fn world4(skeleton: &Skeleton, values: &[f32]) -> Vec<(M4, f64)> {
+    let mut out: Vec<(M4, f64)> = Vec::new();
+    for j in &skeleton.joints {
+        let local = local4(j, values);
+        let len = shift_of(&local);
+        out.push(match j.parent {
+            Some(p) => (mul4(&out[p].0, &local), out[p].1 + len),
+            None => (local, len),
+        });
+    }
+    out
+}
+
+/// The length of a matrix's translation.
+fn shift_of(m: &M4) -> f64 {
+    (0..3).map(|i| m[i][3] * m[i][3]).sum::<f64>().sqrt()
+}
+
+/// `got` equals the 4×4 matrix `want` within 1e-4 relative: rotation entries (at most 1 in
+/// size) within 1e-4, the translation within 1e-4 × `reach` (at least 1e-4 × 1 unit).
+fn check_against4(got: &Transform, want: &M4, reach: f64, what: &str) {
+    let r = matrix_of(got.rotation);
+    for i in 0..3 {
+        for k in 0..3 {
+            let d = (r[i][k] - want[i][k]).abs();
+            assert!(d <= 1e-4, "{what}: rotation[{i}][{k}] off by {d:e}");
+        }
+        let d = (got.translation[i] as f64 - want[i][3]).abs();
+        let tol = 1e-4 * reach.max(1.0);
+        assert!(
+            d <= tol,
+            "{what}: translation[{i}] off by {d:e} (> {tol:e})"
+        );
+    }
+}
+
 #[test]
-fn plan_and_per_joint_functions_agree_to_the_bit() {
+fn every_fk_entry_point_matches_4x4_matrices() {
     for seed in 1000..1100u64 {
         let mut rng = Rng::new(seed);
         let s = random_skeleton(&mut rng);
@@ -497,13 +597,13 @@ fn plan_and_per_joint_functions_agree_to_the_bit() {
             .collect();
         let m = motion(&s, &frames);
         let fk = plan(&s, FkOptions::default());
+        let n = s.joints.len();
         let all = global_poses(&s, &m);
-        assert_eq!(all, poses(&fk, &m), "seed {seed}: global_poses");
+        let plan_all = poses(&fk, &m);
         let locals = match fk.local_poses(&m) {
             Ok(l) => l,
             Err(e) => panic!("seed {seed}: {e}"),
         };
-        let n = s.joints.len();
         let mut pose = Vec::new();
         let mut plan_pose = Vec::new();
         let mut plan_local = Vec::new();
@@ -511,12 +611,38 @@ fn plan_and_per_joint_functions_agree_to_the_bit() {
             global_pose(&s, values, &mut pose);
             assert!(fk.global_pose(values, &mut plan_pose).is_ok());
             assert!(fk.local_pose(values, &mut plan_local).is_ok());
+            // The per-joint path (local_transform, Transform::then) and the plan's
+            // promise the same bits.
             assert_eq!(pose, plan_pose, "seed {seed} frame {f}: global_pose");
-            assert_eq!(&pose[..], &all[f * n..(f + 1) * n], "seed {seed} frame {f}");
+            let want = world4(&s, values);
             for (j, joint) in s.joints.iter().enumerate() {
-                let local = local_transform(joint, values);
-                assert_eq!(local, locals[f * n + j], "seed {seed} frame {f} joint {j}");
-                assert_eq!(local, plan_local[j], "seed {seed} frame {f} joint {j}");
+                let at = |name: &str| format!("seed {seed} frame {f} joint {j}: {name}");
+                let (w, reach) = (&want[j].0, want[j].1);
+                check_against4(&all[f * n + j], w, reach, &at("global_poses"));
+                check_against4(&plan_all[f * n + j], w, reach, &at("FkPlan::global_poses"));
+                check_against4(&pose[j], w, reach, &at("global_pose"));
+                check_against4(&plan_pose[j], w, reach, &at("FkPlan::global_pose"));
+                let l = local4(joint, values);
+                let len = shift_of(&l);
+                check_against4(
+                    &local_transform(joint, values),
+                    &l,
+                    len,
+                    &at("local_transform"),
+                );
+                check_against4(&locals[f * n + j], &l, len, &at("FkPlan::local_poses"));
+                check_against4(&plan_local[j], &l, len, &at("FkPlan::local_pose"));
+                if let Some(e) = joint.end_site {
+                    let end = translation4(v3(e));
+                    let p = mul4(w, &end);
+                    let got = fk.end_site(j, &plan_pose);
+                    let got = got.unwrap_or_else(|| panic!("{}", at("end site missing")));
+                    let tol = 1e-4 * (reach + shift_of(&end)).max(1.0);
+                    for i in 0..3 {
+                        let d = (got[i] as f64 - p[i][3]).abs();
+                        assert!(d <= tol, "{}: off by {d:e} (> {tol:e})", at("end site"));
+                    }
+                }
             }
         }
     }

@@ -516,10 +516,15 @@ fn loops_cut_short_by_the_driver_are_rerun_not_returned() {
         &r,
         &DtwOptions::new().cost(FrameCost::Quaternion),
     );
+    // Where QUIRKS lists a loop limit the driver must have cut long tiles short (and they
+    // were rerun); elsewhere nothing needs a rerun.
     let reruns = gpu.gpu().dtw_tiles_rerun();
-    if gpu.gpu().adapter().name.to_lowercase().contains("llvmpipe") {
-        assert!(reruns > 0, "lavapipe cut nothing short?");
-    } else {
-        eprintln!("{} tiles rerun on {}", reruns, gpu.gpu().adapter().name);
+    let adapter = &gpu.gpu().adapter().name;
+    match loop_limit(gpu.gpu()) {
+        Some(limit) => assert!(
+            reruns > 0,
+            "{adapter} (loop limit {limit}) cut nothing short?"
+        ),
+        None => assert_eq!(reruns, 0, "{adapter} (no loop limit in QUIRKS) reran tiles"),
     }
 }

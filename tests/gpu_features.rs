@@ -269,9 +269,14 @@ fn loops_cut_short_by_the_driver_are_an_error_not_features() {
     };
     let b = batch_of_lengths(&mut Rng::new(72), &[30, 70_000]);
     let got = b.features(&gpu);
-    if gpu.gpu().adapter().name.to_lowercase().contains("llvmpipe") {
-        let err = got.expect_err("lavapipe cut the loop short, yet features came back");
-        assert!(err.to_string().contains("did not finish"), "{err}");
+    // Where QUIRKS lists a loop limit the long segment must be cut short and reported;
+    // elsewhere it must finish with the CPU's features.
+    if let Some(limit) = loop_limit(gpu.gpu()) {
+        let err = got.expect_err("the driver cut the loop short, yet features came back");
+        assert!(
+            err.to_string().contains("did not finish"),
+            "limit {limit}: {err}"
+        );
     } else {
         let cpu = b.features(&CpuBackend::new()).unwrap();
         for (g, c) in got.unwrap().iter().zip(&cpu) {

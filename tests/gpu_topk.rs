@@ -1,13 +1,15 @@
 //! Top-k retrieval on the GPU: exactly the exhaustive ranking (same kernel, so the same
 //! numbers), the same neighbours as the CPU, also with long references (up to 2000
-//! frames, past lavapipe's loop limit) among short ones, and lower bounds that agree with
-//! the CPU mirror and never exceed the DTW cost.
+//! frames, past lavapipe's loop limit) among short ones, and lower bounds that equal the
+//! bound computed from its definition in the test (as the CPU mirror's do) and never
+//! exceed the DTW cost.
 mod common;
 
 use common::*;
 use fmgpu::cpu::CpuBackend;
 use fmgpu::engine::{
     select_top_k, synthetic, Backend, DtwOptions, FrameCost, Pairs, TopK, Trajectories,
+    ENVELOPE_BLOCK,
 };
 use fmgpu::gpu::GpuBackend;
 use fmgpu::rng::Rng;
@@ -145,8 +147,99 @@ fn top_k_is_exact_when_chunked() {
     topk_case(&small, 3, 2, 400);
 }
 
-/// GPU lower bounds of `q` against the resident `gr` equal the CPU mirror's (1e-4
-/// relative) and never exceed the DTW cost.
+/// max(LB_Kim, LB_Keogh) of `q` against `r` written from its definition (see
+/// `Backend::lower_bounds` and `engine::bounds`), in f64, straight from the frames with no
+/// envelopes. LB_Kim: the cost of the first cells plus that of the last cells. LB_Keogh:
+/// per query row, the cost to the min/max box of the reference frames in every
+/// ENVELOPE_BLOCK-frame block that the row's band window |i − j| ≤ max(w, |n − m|)
+/// touches (the whole reference without a band). For the quaternion cost, reference
+/// frames are first negated where that brings them closer to the previous (aligned) frame,
+/// and a row costs the nearer of q and −q to the box.
+fn reference_bound(q: &[f32], r: &[f32], dim: usize, opts: &DtwOptions) -> f64 {
+    let (n, m) = (q.len() / dim, r.len() / dim);
+    let quat = opts.cost == FrameCost::Quaternion;
+    let frame = |x: &[f32], i: usize| -> Vec<f64> {
+        x[i * dim..(i + 1) * dim]
+            .iter()
+            .map(|&v| v as f64)
+            .collect()
+    };
+    let cost = |a: &[f64], b: &[f64]| {
+        let minus: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
+        let plus: f64 = a.iter().zip(b).map(|(x, y)| (x + y) * (x + y)).sum();
+        if quat {
+            minus.min(plus)
+        } else {
+            minus
+        }
+    };
+    let mut kim = cost(&frame(q, 0), &frame(r, 0));
+    if n > 1 || m > 1 {
+        kim += cost(&frame(q, n - 1), &frame(r, m - 1));
+    }
+    let mut refs: Vec<Vec<f64>> = (0..m).map(|j| frame(r, j)).collect();
+    if quat {
+        for j in 1..m {
+            let dot: f64 = refs[j - 1].iter().zip(&refs[j]).map(|(a, b)| a * b).sum();
+            if dot < 0.0 {
+                refs[j].iter_mut().for_each(|v| *v = -*v);
+            }
+        }
+    }
+    let boxed = |lo_f: usize, hi_f: usize| -> (Vec<f64>, Vec<f64>) {
+        let lo = (0..dim)
+            .map(|d| {
+                (lo_f..=hi_f)
+                    .map(|j| refs[j][d])
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        let hi = (0..dim)
+            .map(|d| {
+                (lo_f..=hi_f)
+                    .map(|j| refs[j][d])
+                    .fold(f64::NEG_INFINITY, f64::max)
+            })
+            .collect();
+        (lo, hi)
+    };
+    let to_box = |a: &[f64], lo: &[f64], hi: &[f64]| -> f64 {
+        let excess = |x: f64, l: f64, h: f64| (l - x).max(x - h).max(0.0).powi(2);
+        let pos: f64 = (0..dim).map(|d| excess(a[d], lo[d], hi[d])).sum();
+        let neg: f64 = (0..dim).map(|d| excess(-a[d], lo[d], hi[d])).sum();
+        if quat {
+            pos.min(neg)
+        } else {
+            pos
+        }
+    };
+    let whole = boxed(0, m - 1);
+    let eb = ENVELOPE_BLOCK;
+    let mut keogh = 0.0;
+    for i in 0..n {
+        let row = frame(q, i);
+        let (lo, hi) = match opts.band {
+            None => whole.clone(),
+            Some(b) => {
+                let w = (b as usize).max(n.abs_diff(m));
+                let (jlo, jhi) = (i.saturating_sub(w), (i + w).min(m - 1));
+                boxed(jlo / eb * eb, ((jhi / eb + 1) * eb).min(m) - 1)
+            }
+        };
+        keogh += to_box(&row, &lo, &hi);
+    }
+    kim.max(keogh)
+}
+
+/// The reference bound of every query × reference pair, row-major.
+fn reference_bounds(q: &Trajectories, r: &Trajectories, opts: &DtwOptions) -> Vec<f64> {
+    (0..q.len())
+        .flat_map(|a| (0..r.len()).map(move |b| reference_bound(q.get(a), r.get(b), q.dim(), opts)))
+        .collect()
+}
+
+/// GPU lower bounds of `q` against the resident `gr` equal the bound computed from its
+/// definition (1e-4 relative), as do the CPU mirror's, and never exceed the DTW cost.
 fn check_bounds(
     seed: u64,
     opts: &DtwOptions,
@@ -158,11 +251,13 @@ fn check_bounds(
 ) {
     let gl = gpu.lower_bounds(q, gr, opts).unwrap();
     let cl = cpu.lower_bounds(q, cr, opts).unwrap();
+    let want = reference_bounds(q, cr.trajectories(), opts);
     let d = cpu.dtw(q, cr, Pairs::Matrix, opts).unwrap();
     for k in 0..gl.len() {
+        let w = want[k] as f32;
         assert!(
-            close(gl[k], cl[k], 1e-4, 1e-6),
-            "seed {seed} {opts:?} pair {k}: gpu {} cpu {}",
+            close(gl[k], w, 1e-4, 1e-6) && close(cl[k], w, 1e-4, 1e-6),
+            "seed {seed} {opts:?} pair {k}: gpu {} cpu {} reference {w}",
             gl[k],
             cl[k]
         );
@@ -176,7 +271,7 @@ fn check_bounds(
 }
 
 #[test]
-fn lower_bounds_match_cpu_and_bound_dtw() {
+fn lower_bounds_match_their_definition_and_bound_dtw() {
     let Some(gpu) = test_backend() else { return };
     let cpu = CpuBackend::new();
     for seed in 0..3u64 {
@@ -203,10 +298,10 @@ fn long_bound_case(rng: &mut Rng) -> (Trajectories, Trajectories) {
 }
 
 #[test]
-fn lower_bounds_of_long_banded_pairs_match_cpu() {
+fn lower_bounds_of_long_banded_pairs_are_exact() {
     // Wide windows over long trajectories: each row's box is the union of many envelope
     // blocks, far past lavapipe's 65,535 loop iterations per invocation; those bounds come
-    // from the CPU mirror, the others from the kernel.
+    // from the fallback (engine::bounds), the others from the kernel.
     let Some(gpu) = test_backend() else { return };
     let cpu = CpuBackend::new();
     let seed = 3000;
@@ -222,28 +317,33 @@ fn lower_bounds_of_long_banded_pairs_match_cpu() {
 }
 
 #[test]
-fn long_banded_bounds_are_past_the_drivers_loop_limit() {
-    // The same case with no fallback (a budget far past the limit): on lavapipe the kernel
-    // alone gets some of these bounds wrong, so the test above does test the fallback.
+fn long_banded_bounds_without_the_fallback_meet_the_adapters_loop_limit() {
+    // The same case with no fallback (a budget far past any limit), so every bound comes
+    // from the kernel. Where QUIRKS lists a loop limit (lavapipe), the kernel alone must
+    // get some of these bounds wrong, which is why the fallback exists and why the test
+    // above does test it; elsewhere the kernel alone must get every bound right.
     let Some(gpu) = test_backend_with_budget(Some(50_000_000), None) else {
         return;
     };
-    if !gpu.gpu().adapter().name.to_lowercase().contains("llvmpipe") {
-        return;
-    }
-    let cpu = CpuBackend::new();
-    let (q, r) = long_bound_case(&mut Rng::new(3000));
+    let seed = 3000;
+    let (q, r) = long_bound_case(&mut Rng::new(seed));
     let opts = DtwOptions::new().cost(FrameCost::Quaternion).band(400);
     let gl = gpu
         .lower_bounds(&q, &gpu.upload(&r).unwrap(), &opts)
         .unwrap();
-    let cl = cpu
-        .lower_bounds(&q, &cpu.upload(&r).unwrap(), &opts)
-        .unwrap();
-    let wrong = gl
-        .iter()
-        .zip(&cl)
-        .filter(|(g, c)| !close(**g, **c, 1e-4, 1e-6))
-        .count();
-    assert!(wrong > 0, "lavapipe finished every long bound?");
+    let want = reference_bounds(&q, &r, &opts);
+    let wrong: Vec<usize> = (0..gl.len())
+        .filter(|&k| !close(gl[k], want[k] as f32, 1e-4, 1e-6))
+        .collect();
+    let adapter = &gpu.gpu().adapter().name;
+    match loop_limit(gpu.gpu()) {
+        Some(limit) => assert!(
+            !wrong.is_empty(),
+            "seed {seed}: {adapter} (loop limit {limit} in QUIRKS) finished every long bound"
+        ),
+        None => assert!(
+            wrong.is_empty(),
+            "seed {seed}: {adapter} (no loop limit in QUIRKS) got pairs {wrong:?} wrong"
+        ),
+    }
 }

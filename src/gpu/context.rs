@@ -826,15 +826,4 @@ mod tests {
         assert_eq!(padded_size(16), 16);
         assert_eq!(padded_size(17), 32);
     }
-
-    #[test]
-    fn no_adapter_message_lists_what_was_found() {
-        let m = no_adapter_message(
-            &Some("radeon".into()),
-            "VULKAN",
-            &["llvmpipe (LLVM 15) (Vulkan, Cpu)".into()],
-        );
-        assert!(m.contains("\"radeon\""), "{m}");
-        assert!(m.contains("llvmpipe"), "{m}");
-    }
 }

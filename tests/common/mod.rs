@@ -1,5 +1,5 @@
 //! Shared helpers of the integration tests: the one GPU context every GPU test uses, the
-//! skip rule, seeded inputs and tolerance checks.
+//! skip rule, the adapter quirks tests expect (as data), seeded inputs and tolerance checks.
 #![allow(dead_code)]
 
 use std::sync::{Arc, OnceLock};
@@ -18,7 +18,7 @@ fn skipping() -> bool {
 fn open(limits: LimitOverrides) -> Option<Arc<Gpu>> {
     open_with(GpuOptions {
         limits,
-        ..GpuOptions::from_env().unwrap_or_else(|e| panic!("bad GPU environment: {e}"))
+        ..env_options()
     })
 }
 
@@ -70,13 +70,72 @@ pub fn test_backend_with_budget(budget: Option<u32>, grid: Option<u32>) -> Optio
             max_compute_workgroups_per_dimension: grid,
             ..LimitOverrides::default()
         },
-        ..GpuOptions::from_env().unwrap_or_else(|e| panic!("bad GPU environment: {e}"))
+        ..env_options()
     })
     .map(GpuBackend::with_gpu)
 }
 
 pub fn test_backend() -> Option<GpuBackend> {
     test_gpu().map(GpuBackend::with_gpu)
+}
+
+/// A context of its own, opened with `opts` (the skip rule as for [`test_gpu`]), for tests
+/// that break or time out their device.
+pub fn own_test_gpu(opts: GpuOptions) -> Option<Arc<Gpu>> {
+    open_with(opts)
+}
+
+/// [`GpuOptions::from_env`], which the GPU tests honour.
+pub fn env_options() -> GpuOptions {
+    GpuOptions::from_env().unwrap_or_else(|e| panic!("bad GPU environment: {e}"))
+}
+
+/// A behaviour of one adapter family that tests must expect (wgpu's test harness declares
+/// these as `FailureCase::adapter(..)`; here they are data, looked up by [`quirks`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Quirk {
+    /// The driver silently ends an invocation's loops after this many iterations in total
+    /// (llvmpipe's LP_MAX_TGSI_LOOP_ITERATIONS): a kernel run without a loop budget returns
+    /// partial results for long inputs instead of failing.
+    LoopLimit(u64),
+    /// Lanes per subgroup, which `KernelLimits::lanes` must report.
+    Lanes(u32),
+}
+
+/// Known quirks, by a case-insensitive substring of the adapter name. An adapter that
+/// matches no entry is expected to have none: no loop limit, and whatever lanes its
+/// subgroup size gives.
+pub const QUIRKS: &[(&str, Quirk)] = &[
+    ("llvmpipe", Quirk::LoopLimit(65_535)),
+    // lavapipe's usual 256-bit (AVX2) build: 8 f32 lanes.
+    ("llvmpipe", Quirk::Lanes(8)),
+    ("nvidia", Quirk::Lanes(32)),
+];
+
+/// The quirks [`QUIRKS`] lists for `gpu`'s adapter.
+pub fn quirks(gpu: &Gpu) -> Vec<Quirk> {
+    let name = gpu.adapter().name.to_lowercase();
+    QUIRKS
+        .iter()
+        .filter(|(family, _)| name.contains(family))
+        .map(|&(_, q)| q)
+        .collect()
+}
+
+/// The adapter's silent loop limit, if [`QUIRKS`] lists one.
+pub fn loop_limit(gpu: &Gpu) -> Option<u64> {
+    quirks(gpu).into_iter().find_map(|q| match q {
+        Quirk::LoopLimit(n) => Some(n),
+        _ => None,
+    })
+}
+
+/// The lanes per subgroup [`QUIRKS`] says the adapter has, if it says.
+pub fn known_lanes(gpu: &Gpu) -> Option<u32> {
+    quirks(gpu).into_iter().find_map(|q| match q {
+        Quirk::Lanes(n) => Some(n),
+        _ => None,
+    })
 }
 
 /// |a − b| ≤ rel · max(|a|, |b|) + abs_floor, both infinite, or both NaN.
