@@ -13,5 +13,6 @@ fi
 
 cargo fmt --all -- --check
 cargo clippy --release --all-targets -- -D warnings
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps
 cargo test --release --all-targets "$@"
 cargo test --release --doc
