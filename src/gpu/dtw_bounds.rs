@@ -56,11 +56,11 @@ fn bound_steps(n: usize, min_len: usize, max_len: usize, dim: usize, opts: &DtwO
     n * (1 + 2 * d + b * (1 + d)) + 3 * d
 }
 
-/// Recomputes with the plain-Rust bound of `engine::bounds` (the same boxes) every bound of `lbs` (queries × refs,
-/// original order) whose tile the kernel could not finish within the loop budget: lavapipe
-/// silently ends an invocation's loops after 65,535 iterations, and a long banded pair's
-/// window boxes are unions of many envelope blocks. Rare, and cheap next to the DTW the
-/// bounds decide about.
+/// Recomputes with the plain-Rust bound of `engine::bounds` (the same boxes) every bound of
+/// `lbs` (queries × refs, original order) whose tile the kernel could not finish within the
+/// loop budget: lavapipe silently ends an invocation's loops after 65,535 iterations, and a
+/// long banded pair's window boxes are unions of many envelope blocks. Rare, and cheap next
+/// to the DTW the bounds decide about.
 pub(crate) fn patch_long_bounds(
     gpu: &Gpu,
     lbs: &mut [f32],
