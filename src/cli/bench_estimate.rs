@@ -8,10 +8,11 @@ use anyhow::{bail, Context};
 use clap::Args;
 use serde::Serialize;
 
+use fmgpu::backend::AnyBackend;
 use fmgpu::bench_data::clips::{generate_and_analyse, ClipStream, LibraryGrower, Timings};
 use fmgpu::bench_data::timed::{BackendTimes, KernelTime, Timed};
 use fmgpu::dataset::GestureType;
-use fmgpu::engine::{AnyBackend, Backend, SegmentFeatures};
+use fmgpu::engine::{Backend, SegmentFeatures};
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method, SegmentEstimate};
 use fmgpu::library::build::BuildOptions;
 use fmgpu::library::Library;

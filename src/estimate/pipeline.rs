@@ -6,7 +6,7 @@
 //! `estimate`, `synth`, `eval` and `bench` all call it.
 //!
 //! ```no_run
-//! use fmgpu::engine::{AnyBackend, BackendChoice};
+//! use fmgpu::backend::{AnyBackend, BackendChoice};
 //! use fmgpu::estimate::pipeline::{EstimateOptions, Estimator};
 //! use fmgpu::gpu::GpuOptions;
 //! use fmgpu::library::Library;
