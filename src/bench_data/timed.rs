@@ -169,9 +169,29 @@ impl<B: Backend> Backend for Timed<B> {
         opts: &DtwOptions,
     ) -> Result<TopK> {
         let out = self.time("top_k", || self.inner.top_k(queries, refs, k, opts))?;
+        self.record_search(&out);
+        Ok(out)
+    }
+
+    fn top_k_where(
+        &self,
+        queries: &Trajectories,
+        refs: &B::Refs,
+        k: usize,
+        opts: &DtwOptions,
+        allowed: &(dyn Fn(usize, usize) -> bool + Sync),
+    ) -> Result<TopK> {
+        let out = self.time("top_k", || {
+            self.inner.top_k_where(queries, refs, k, opts, allowed)
+        })?;
+        self.record_search(&out);
+        Ok(out)
+    }
+}
+
+impl<B> Timed<B> {
+    fn record_search(&self, out: &TopK) {
         let mut times = self.times.lock().unwrap_or_else(|p| p.into_inner());
         times.top_k.add(&out.stats);
-        drop(times);
-        Ok(out)
     }
 }
