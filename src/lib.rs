@@ -41,3 +41,4 @@ pub mod library;
 pub mod mocap;
 pub mod motion;
 pub mod rng;
+pub mod synth;

@@ -27,8 +27,11 @@ fn layout(side: HandSide) -> HandLayout {
                 part,
                 rank: if i == 2 { 1 } else { 0 },
                 offset: [i as f32, 1.0, 0.5],
+                parent: None,
+                bone: None,
             })
             .collect(),
+        forearm: None,
     }
 }
 

@@ -270,6 +270,29 @@ pub fn quat_to_euler(order: EulerOrder, q: Quat) -> [f32; 3] {
     [a.to_degrees(), b.to_degrees(), c.to_degrees()]
 }
 
+/// The angles of [`quat_to_euler`] closest to `near` (degrees, listed in `order`): of the
+/// two solutions of a three-axis order, (a, b, c) and (a + 180, 180 − b, c + 180), each
+/// angle unwrapped by whole turns towards `near`, the one nearer `near` in total. Writing a
+/// motion frame by frame with the previous frame's angles as `near` keeps every channel
+/// continuous (no 360° jumps, no flip of the middle angle past ±90°), which keyframe
+/// tools that resample or filter curves need.
+pub fn quat_to_euler_near(order: EulerOrder, q: Quat, near: [f32; 3]) -> [f32; 3] {
+    let [a, b, c] = quat_to_euler(order, q);
+    let unwrap = |x: f32, to: f32| x - 360.0 * ((x - to) / 360.0).round();
+    let fit = |s: [f32; 3]| {
+        let u = [0, 1, 2].map(|k| unwrap(s[k], near[k]));
+        let cost: f32 = (0..3).map(|k| (u[k] - near[k]).abs()).sum();
+        (u, cost)
+    };
+    let (first, c1) = fit([a, b, c]);
+    let (second, c2) = fit([a + 180.0, 180.0 - b, c + 180.0]);
+    if c2 < c1 {
+        second
+    } else {
+        first
+    }
+}
+
 /// How FK treats lengths. BVH has no unit field: `file_unit` is what the user says the file is
 /// in (centimetres by default), `output_unit` what the transforms' translations come out in
 /// (`None`: the file's unit, no conversion). Offsets, End Sites and position channels are

@@ -2,6 +2,7 @@
 //! kinematics, and which joints make up each hand.
 pub mod bvh;
 pub mod bvh_write;
+pub mod edit;
 pub mod fk;
 pub mod hand;
 pub mod skeleton;
@@ -9,9 +10,10 @@ pub mod units;
 
 pub use bvh::{parse_bvh, read_bvh, BvhError, BvhErrorKind, BvhReadError, MAX_DEPTH};
 pub use bvh_write::{bvh_to_string, write_bvh, WriteOptions};
+pub use edit::{insert_subtree, remove_subtrees, NewJoint};
 pub use fk::{
-    euler_to_quat, global_pose, global_poses, local_transform, quat_to_euler, EulerOrder, FkError,
-    FkOptions, FkPlan, Transform,
+    euler_to_quat, global_pose, global_poses, local_transform, quat_to_euler, quat_to_euler_near,
+    EulerOrder, FkError, FkOptions, FkPlan, Transform,
 };
 pub use hand::{
     detect_hands, find_hands, load_hand_map, Convention, HandMap, HandMapError, HandMapFile,
