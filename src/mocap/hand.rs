@@ -189,6 +189,13 @@ impl HandMap {
         self.side
     }
 
+    /// The same map labelled with another naming convention (a map rebuilt with
+    /// [`HandMap::new`] after an edit of its skeleton keeps what detection had found).
+    pub fn with_convention(mut self, convention: Convention) -> HandMap {
+        self.convention = convention;
+        self
+    }
+
     /// The joint whose world transform is the wrist: position at the wrist, rotation of the hand.
     pub fn wrist(&self) -> usize {
         self.wrist

@@ -186,6 +186,7 @@ pub fn add_hand(
             m.forearm().map(shift),
             parts,
         )
+        .map(|n| n.with_convention(m.convention()))
     };
     let mut ranked: Vec<(u8, usize, HandPart)> = sequence
         .iter()
