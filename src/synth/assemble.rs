@@ -164,6 +164,20 @@ impl<'a> Source<'a> {
         map: TimeMap,
     ) -> Result<Track, SynthError> {
         let joints = self.layout.joints.len();
+        if let [a] = piece.retrieved {
+            // One retrieval: its poses as they are (normalising would only round them).
+            let frames = self.library.segments[a.segment as usize].frames();
+            let mut rotations = Vec::with_capacity((last + 1 - first) * joints);
+            for t in first..=last {
+                let offset = Self::relative_frame(a, frames, piece, map, t);
+                rotations.extend(self.pose(a.segment, offset)?);
+            }
+            return Ok(Track {
+                first,
+                joints,
+                rotations,
+            });
+        }
         let mut acc = vec![Vec4::ZERO; (last + 1 - first) * joints];
         for a in piece.retrieved {
             let frames = self.library.segments[a.segment as usize].frames();
