@@ -7,7 +7,11 @@
 //! ```sh
 //! cargo run --release --example synth_mini            # the defaults
 //! cargo run --release --example synth_mini -- sweep   # search and blend lengths swept
+//! cargo run --release --example synth_mini -- zeggs /work/real/067_Speech_2_x_1_0.bvh
 //! ```
+//! `zeggs FILE` synthesises both hands of another rig's take (its own fingers are the truth)
+//! and writes the result to /tmp/fmgpu-synth-zeggs.bvh; every run also writes the stripped
+//! and re-synthesised conversation take to /tmp/fmgpu-synth-conversation.bvh.
 use fmgpu::cpu::CpuBackend;
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, SegmentEstimate};
 use fmgpu::estimate::stats::angle_between;
@@ -75,6 +79,8 @@ fn speed(r: &[Quat], joints: usize) -> f64 {
 #[derive(Default)]
 struct Tally {
     error: (f64, usize),
+    /// Largest per-frame joint turn near each transition (synthesised, true), degrees.
+    steps: (f64, f64, usize),
     speed: (f64, f64),
     costs: BTreeMap<String, (f64, f64, usize)>,
     frames: usize,
@@ -107,7 +113,23 @@ fn run(library: &Library, cases: &[Case], options: &SynthOptions) -> Result<Tall
         let j = layout.joints.len();
         tally.speed.0 += speed(&a.rotations, j) * frames as f64;
         tally.speed.1 += speed(truth, j) * frames as f64;
+        let reach = (options.search_s.max(options.blend_s) * case.take.wrist.fps) as usize * 2;
         for t in &a.transitions {
+            let (lo, hi) = (
+                t.boundary.saturating_sub(reach),
+                (t.boundary + reach).min(frames - 1),
+            );
+            let max_step = |r: &[Quat]| {
+                (lo..hi)
+                    .flat_map(|f| (0..j).map(move |k| (f, k)))
+                    .map(|(f, k)| {
+                        angle_between(r[f * j + k], r[(f + 1) * j + k]).to_degrees() as f64
+                    })
+                    .fold(0.0, f64::max)
+            };
+            tally.steps.0 += max_step(&a.rotations);
+            tally.steps.1 += max_step(truth);
+            tally.steps.2 += 1;
             let e = tally.costs.entry(t.phase_pair()).or_default();
             e.0 += t.global_cost as f64;
             e.1 += t.local_cost as f64;
@@ -115,6 +137,171 @@ fn run(library: &Library, cases: &[Case], options: &SynthOptions) -> Result<Tall
         }
     }
     Ok(tally)
+}
+
+/// Both hands of `bvh` synthesised with the default options (the hands found in `hands`,
+/// estimated from `bvh`'s own wrists); also the assemblies, and the seconds spent in
+/// assembly and in retargeting plus writing.
+fn synthesise(
+    lib: &Library,
+    estimators: &[Estimator<'_, CpuBackend>],
+    backend: &CpuBackend,
+    bvh: &fmgpu::mocap::Bvh,
+    hands: &fmgpu::mocap::Hands,
+) -> Result<
+    (
+        fmgpu::synth::Synthesized,
+        Vec<fmgpu::synth::Assembly>,
+        f64,
+        f64,
+    ),
+    Error,
+> {
+    let mut fingers = Vec::new();
+    let mut assemblies = Vec::new();
+    let mut assembling = 0.0;
+    for est in estimators {
+        let Some(map) = hands.get(est.side) else {
+            continue;
+        };
+        let take = fmgpu::motion::analysis::analyze_hand(bvh, map, &Default::default())?;
+        let features = take_features(backend, &[&take])?.remove(0);
+        let estimates = est.estimate(&take, &features)?;
+        let layout = working_layout(lib, est.side).ok_or("no layout")?;
+        let started = Instant::now();
+        let a = assemble(
+            lib,
+            &pieces(&estimates, lib),
+            bvh.motion.num_frames,
+            take.wrist.fps,
+            layout,
+            &SynthOptions::default(),
+        )?;
+        assembling += started.elapsed().as_secs_f64();
+        fingers.push(fmgpu::synth::HandFingers {
+            side: est.side,
+            layout: a.layout.clone(),
+            rotations: a.rotations.clone(),
+        });
+        assemblies.push(a);
+    }
+    let started = Instant::now();
+    let out = fmgpu::synth::write_fingers(bvh, hands, &fingers)?;
+    Ok((out, assemblies, assembling, started.elapsed().as_secs_f64()))
+}
+
+/// Mean angle (degrees) between two `frames × joints` rotation lists.
+fn mean_error(a: &[Quat], b: &[Quat]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| angle_between(*p, *q).to_degrees() as f64)
+        .sum::<f64>()
+        / a.len() as f64
+}
+
+/// The conversation take with its fingers stripped and re-synthesised: written to /tmp,
+/// and timed over repeated runs.
+fn conversation(
+    lib: &Library,
+    estimators: &[Estimator<'_, CpuBackend>],
+    backend: &CpuBackend,
+    mini: &Path,
+) -> Result<(), Error> {
+    use fmgpu::mocap::{detect_hands, read_bvh, remove_subtrees, write_bvh, WriteOptions};
+    let original = read_bvh(&mini.join("freeform/conversation_01.bvh"))?;
+    let hands = detect_hands(&original.skeleton)?;
+    let roots: Vec<usize> = hands
+        .iter()
+        .flat_map(|m| {
+            m.finger_joints()
+                .into_iter()
+                .filter(|&j| original.skeleton.joints[j].parent == Some(m.wrist()))
+        })
+        .collect();
+    let input = remove_subtrees(&original, &roots)?;
+    let input_hands = detect_hands(&input.skeleton)?;
+    let (out, _, _, _) = synthesise(lib, estimators, backend, &input, &input_hands)?;
+    let path = Path::new("/tmp/fmgpu-synth-conversation.bvh");
+    write_bvh(path, &out.bvh, &WriteOptions::default())?;
+    println!(
+        "wrote {} ({} frames, hands added: {:?})",
+        path.display(),
+        input.motion.num_frames,
+        out.added
+    );
+    // A 10-minute body-only take: the conversation's frames tiled to 36,000 (the joins jump,
+    // which only adds segments).
+    let mut long = input.clone();
+    let reps = (36_000 / input.motion.num_frames).max(1);
+    long.motion.values = input.motion.values.repeat(reps);
+    long.motion.num_frames = input.motion.num_frames * reps;
+    let started = Instant::now();
+    let (_, assemblies, t_assemble, t_write) =
+        synthesise(lib, estimators, backend, &long, &input_hands)?;
+    let total = started.elapsed().as_secs_f64();
+    let frames = long.motion.num_frames as f64;
+    println!(
+        "a {:.1}-minute take, both hands, {} segments: assembly {:.0} frames/s, retargeting + writing \
+         {:.0} frames/s, synthesis together {:.0} frames/s; with analysis and estimation (CPU \
+         backend) {:.0} frames/s",
+        long.motion.duration() / 60.0,
+        assemblies.iter().map(|a| a.tracks.len()).sum::<usize>(),
+        frames / t_assemble,
+        frames / t_write,
+        frames / (t_assemble + t_write),
+        frames / total
+    );
+    Ok(())
+}
+
+/// Another rig's take: both hands synthesised onto its own finger joints, compared with
+/// its true fingers, next to its rest pose and to its fingers sent through the library's
+/// rig and back (what retargeting alone loses).
+fn zeggs(
+    lib: &Library,
+    estimators: &[Estimator<'_, CpuBackend>],
+    backend: &CpuBackend,
+    file: &Path,
+) -> Result<(), Error> {
+    use fmgpu::mocap::{detect_hands, read_bvh, write_bvh, WriteOptions};
+    use fmgpu::motion::fingers::{finger_rotations, HandLayout};
+    let bvh = read_bvh(file)?;
+    let hands = detect_hands(&bvh.skeleton)?;
+    let (out, assemblies, _, _) = synthesise(lib, estimators, backend, &bvh, &hands)?;
+    let path = Path::new("/tmp/fmgpu-synth-zeggs.bvh");
+    write_bvh(path, &out.bvh, &WriteOptions::default())?;
+    println!(
+        "wrote {} ({} frames at {:.0} fps)",
+        path.display(),
+        bvh.motion.num_frames,
+        bvh.motion.fps()
+    );
+    for a in &assemblies {
+        let side = a.layout.side;
+        let map = hands.get(side).ok_or("hand")?;
+        let own = HandLayout::of(&bvh.skeleton, map);
+        let truth = finger_rotations(&bvh.skeleton, &bvh.motion, map);
+        let got = finger_rotations(
+            &out.bvh.skeleton,
+            &out.bvh.motion,
+            out.hands.get(side).ok_or("hand")?,
+        );
+        let rest = vec![Quat::IDENTITY; truth.len()];
+        let there = fmgpu::synth::Retarget::new(&own, &a.layout).apply_frames(&truth);
+        let back = fmgpu::synth::Retarget::new(&a.layout, &own).apply_frames(&there);
+        let j = own.joints.len();
+        let sp = |r: &[Quat]| speed(r, j);
+        println!(
+            "  {side} hand ({} joints, library {}): synthesised {:.2}°, rest pose {:.2}°, own fingers via the library rig and back {:.2}°; speed ratio {:.2}",
+            j,
+            a.layout.joints.len(),
+            mean_error(&got, &truth),
+            mean_error(&rest, &truth),
+            mean_error(&back, &truth),
+            sp(&got) / sp(&truth)
+        );
+    }
+    Ok(())
 }
 
 fn main() -> Result<(), Error> {
@@ -138,16 +325,29 @@ fn main() -> Result<(), Error> {
             });
         }
     }
-    let sweep = std::env::args().any(|a| a == "sweep");
+    let estimators: Vec<Estimator<'_, CpuBackend>> = HandSide::ALL
+        .iter()
+        .map(|&side| Estimator::new(&backend, &lib, side, EstimateOptions::default()))
+        .collect::<Result<_, _>>()?;
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(k) = args.iter().position(|a| a == "zeggs") {
+        let file = args.get(k + 1).ok_or("zeggs needs a BVH file")?;
+        return zeggs(&lib, &estimators, &backend, Path::new(file));
+    }
+    conversation(&lib, &estimators, &backend, &mini)?;
+    let sweep = args.iter().any(|a| a == "sweep");
     let mut settings = vec![SynthOptions::default()];
     if sweep {
-        for search_s in [0.1, 0.25, 0.5] {
-            for blend_s in [0.1, 0.2, 0.3, 0.5, 0.8] {
-                settings.push(SynthOptions {
-                    search_s,
-                    blend_s,
-                    ..SynthOptions::default()
-                });
+        for map_smoothing_s in [0.0, 0.03, 0.05, 0.1] {
+            for search_s in [0.1, 0.25, 0.5] {
+                for blend_s in [0.1, 0.2, 0.3, 0.5] {
+                    settings.push(SynthOptions {
+                        search_s,
+                        blend_s,
+                        map_smoothing_s,
+                        ..SynthOptions::default()
+                    });
+                }
             }
         }
     }
@@ -169,13 +369,18 @@ fn main() -> Result<(), Error> {
                 };
                 let t = run(&lib, &cases, &options)?;
                 println!(
-                    "{:?} {:>6} search {:.2} s blend {:.2} s: error {:.3}°, speed ratio {:.3}, {:.0} frames/s",
+                    "{:?} {:>6} search {:.2} s blend {:.2} s map smoothing {:.2} s: error {:.3}°, \
+                     speed ratio {:.3}, largest turn near a boundary {:.2}°/frame (truth {:.2}), \
+                     {:.0} frames/s",
                     time_map,
                     transitions.name(),
                     options.search_s,
                     options.blend_s,
+                    options.map_smoothing_s,
                     t.error.0 / t.error.1 as f64,
                     t.speed.0 / t.speed.1,
+                    t.steps.0 / t.steps.2 as f64,
+                    t.steps.1 / t.steps.2 as f64,
                     t.frames as f64 / t.seconds
                 );
                 if transitions == Transitions::Local && !sweep {

@@ -213,7 +213,11 @@ fn part_joints(layout: &HandLayout, part: HandPart) -> Vec<usize> {
 fn tracks_follow_the_frame_map_and_continue_along_the_library_take() {
     for seed in 1..=3u64 {
         let case = random_case(seed, 5, 60..100);
-        let a = case.run(&SynthOptions::default());
+        // The warping path's own whole frames (no smoothing of the map).
+        let a = case.run(&SynthOptions {
+            map_smoothing_s: 0.0,
+            ..SynthOptions::default()
+        });
         let j = a.layout.joints.len();
         for (k, (&(start, end), r)) in case.bounds.iter().zip(&case.retrieved).enumerate() {
             let seg = case.lib.segments[r[0].segment as usize];
@@ -476,6 +480,8 @@ fn no_joint_turns_faster_in_a_transition_than_its_sources_and_the_blend_allow() 
 
 #[test]
 fn uniform_time_maps_stretch_the_segment_evenly() {
+    // Input frame t of a piece of n frames shows library frame u = t (L − 1) / (n − 1),
+    // slerped between the whole frames around it.
     let case = random_case(9, 3, 40..80);
     let a = case.run(&SynthOptions {
         time_map: TimeMap::Uniform,
@@ -488,13 +494,60 @@ fn uniform_time_maps_stretch_the_segment_evenly() {
         let f = case.lib.fingers(seg).unwrap();
         let n = end - start + 1;
         for t in start..=end {
-            let u = ((t - start) as f64 * (l - 1) as f64 / (n - 1) as f64).round() as usize;
-            assert_eq!(
-                a.tracks[k].pose(t),
-                &f[u * j..(u + 1) * j],
-                "piece {k} frame {t}"
-            );
+            let u = (t - start) as f64 * (l - 1) as f64 / (n - 1) as f64;
+            let (lo, w) = (u.floor() as usize, (u - u.floor()) as f32);
+            let hi = (lo + 1).min(l - 1);
+            for jj in 0..j {
+                let want = f[lo * j + jj].slerp(f[hi * j + jj], w);
+                let got = a.tracks[k].pose(t)[jj];
+                assert!(
+                    angle_between(want, got) < 1e-4,
+                    "piece {k} frame {t} joint {jj}"
+                );
+            }
         }
+    }
+}
+
+#[test]
+fn a_smoothed_frame_map_keeps_a_steady_rate_and_softens_the_steps_of_a_path() {
+    // A path that holds every other library frame twice (0, 0, 1, 1, 2, 2, ...) with a
+    // steady mean rate of ½: smoothed, the shown frames rise evenly in between.
+    let case = random_case(4, 1, 80..81);
+    let seg = case.retrieved[0][0].segment as usize;
+    let l = case.lib.segments[seg].frames();
+    let n = case.bounds[0].1 - case.bounds[0].0 + 1;
+    let frames: Vec<usize> = (0..n).map(|t| (t / 2).min(l - 1)).collect();
+    let retrieved = vec![AlignedRetrieval {
+        segment: seg as u32,
+        distance: 1.0,
+        weight: 1.0,
+        frames,
+    }];
+    let pieces = [Piece {
+        start: 0,
+        end: n - 1,
+        phase: Phase::Active,
+        retrieved: &retrieved,
+    }];
+    let smooth = SynthOptions {
+        map_smoothing_s: 2.0 / 60.0,
+        ..SynthOptions::default()
+    };
+    let a = assemble(&case.lib, &pieces, n, 60.0, &layout(), &smooth).expect("assemble");
+    let f = case.lib.fingers(seg).unwrap();
+    let j = a.layout.joints.len();
+    // Away from the ends (3σ), frame t shows library frame t/2 − ¼ (the mean of the steps).
+    for t in 8..n - 8 {
+        let u = t as f32 / 2.0 - 0.25;
+        let lo = u.floor() as usize;
+        let want = f[lo * j].slerp(f[(lo + 1) * j], u - u.floor());
+        let got = a.rotations[t * j];
+        assert!(
+            angle_between(want, got) < 2e-3,
+            "frame {t}: {}",
+            angle_between(want, got)
+        );
     }
 }
 

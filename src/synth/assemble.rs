@@ -3,6 +3,7 @@
 //! retrievals, and continued past the segment's ends along its library take so that a
 //! transition window around a boundary has motion on both sides.
 use super::retarget::Retarget;
+use super::transition::slerp;
 use super::SynthError;
 use crate::estimate::retrieve::AlignedRetrieval;
 use crate::library::Library;
@@ -80,33 +81,44 @@ impl<'a> Source<'a> {
         }
     }
 
-    /// The library frame a retrieval shows at input frame `t` of a piece, relative to the
-    /// retrieved segment's first frame (negative before it, past its end after it: time
-    /// runs 1:1 beyond the mapped ends).
-    fn relative_frame(
-        a: &AlignedRetrieval,
-        frames: usize,
-        piece: &Piece,
-        map: TimeMap,
-        t: usize,
-    ) -> i64 {
-        let n = piece.end - piece.start + 1;
-        let at = |i: usize| -> i64 {
-            match map {
-                TimeMap::Dtw => a.frames[i] as i64,
-                TimeMap::Uniform if n > 1 => {
-                    ((i as f64) * (frames as f64 - 1.0) / (n as f64 - 1.0)).round() as i64
-                }
-                TimeMap::Uniform => 0,
-            }
-        };
-        if t < piece.start {
-            at(0) - (piece.start - t) as i64
-        } else if t > piece.end {
-            at(n - 1) + (t - piece.end) as i64
-        } else {
-            at(t - piece.start)
+    /// The library frames (fractional, relative to the retrieved segment's first frame) a
+    /// retrieval shows at each frame of its piece: the warping path's map, smoothed over
+    /// `smoothing` frames (σ of a Gaussian; 0 keeps the path's whole frames), or the
+    /// segment stretched evenly.
+    fn frame_map(a: &AlignedRetrieval, frames: usize, map: TimeMap, smoothing: f32) -> Vec<f32> {
+        let n = a.frames.len();
+        match map {
+            TimeMap::Dtw => smoothed(&a.frames, smoothing),
+            TimeMap::Uniform if n > 1 => (0..n)
+                .map(|i| i as f32 * (frames as f32 - 1.0) / (n as f32 - 1.0))
+                .collect(),
+            TimeMap::Uniform => vec![0.0],
         }
+    }
+
+    /// The library frame shown at input frame `t` of `piece` given its frame map: the map
+    /// within the piece, running on 1:1 beyond its ends.
+    fn frame_at(map: &[f32], piece: &Piece, t: usize) -> f32 {
+        if t < piece.start {
+            map[0] - (piece.start - t) as f32
+        } else if t > piece.end {
+            map[map.len() - 1] + (t - piece.end) as f32
+        } else {
+            map[t - piece.start]
+        }
+    }
+
+    /// The pose at a fractional library frame: slerped between the two whole frames
+    /// around it (exactly the stored pose at a whole frame).
+    fn pose_between(&mut self, segment: u32, frame: f32) -> Result<Vec<Quat>, SynthError> {
+        let below = frame.floor();
+        let u = frame - below;
+        let a = self.pose(segment, below as i64)?;
+        if u < 1e-4 {
+            return Ok(a);
+        }
+        let b = self.pose(segment, below as i64 + 1)?;
+        Ok(a.iter().zip(&b).map(|(p, q)| slerp(*p, *q, u)).collect())
     }
 
     /// The pose of library segment `segment` at `offset` frames from its first frame,
@@ -162,15 +174,22 @@ impl<'a> Source<'a> {
         first: usize,
         last: usize,
         map: TimeMap,
+        smoothing: f32,
     ) -> Result<Track, SynthError> {
         let joints = self.layout.joints.len();
-        if let [a] = piece.retrieved {
+        let maps: Vec<Vec<f32>> = piece
+            .retrieved
+            .iter()
+            .map(|a| {
+                let frames = self.library.segments[a.segment as usize].frames();
+                Self::frame_map(a, frames, map, smoothing)
+            })
+            .collect();
+        if let ([a], [m]) = (piece.retrieved, maps.as_slice()) {
             // One retrieval: its poses as they are (normalising would only round them).
-            let frames = self.library.segments[a.segment as usize].frames();
             let mut rotations = Vec::with_capacity((last + 1 - first) * joints);
             for t in first..=last {
-                let offset = Self::relative_frame(a, frames, piece, map, t);
-                rotations.extend(self.pose(a.segment, offset)?);
+                rotations.extend(self.pose_between(a.segment, Self::frame_at(m, piece, t))?);
             }
             return Ok(Track {
                 first,
@@ -179,11 +198,9 @@ impl<'a> Source<'a> {
             });
         }
         let mut acc = vec![Vec4::ZERO; (last + 1 - first) * joints];
-        for a in piece.retrieved {
-            let frames = self.library.segments[a.segment as usize].frames();
+        for (a, m) in piece.retrieved.iter().zip(&maps) {
             for t in first..=last {
-                let offset = Self::relative_frame(a, frames, piece, map, t);
-                let pose = self.pose(a.segment, offset)?;
+                let pose = self.pose_between(a.segment, Self::frame_at(m, piece, t))?;
                 for (slot, q) in acc[(t - first) * joints..].iter_mut().zip(pose) {
                     // Align signs with what is accumulated so far: q and −q are one rotation.
                     let q = Vec4::from(q);
@@ -204,4 +221,36 @@ impl<'a> Source<'a> {
             rotations,
         })
     }
+}
+
+/// `frames` smoothed by a Gaussian of σ = `sigma` samples, the ends extended by point
+/// reflection (x(−k) = 2x(0) − x(k)) so that a steady rate passes unchanged and the first
+/// and last values stay where they were; σ ≤ 0 gives the values as they are.
+fn smoothed(frames: &[usize], sigma: f32) -> Vec<f32> {
+    let x: Vec<f32> = frames.iter().map(|&f| f as f32).collect();
+    let n = x.len() as isize;
+    if sigma <= 0.0 || n < 3 {
+        return x;
+    }
+    let radius = (3.0 * sigma).ceil() as isize;
+    let weight = |k: isize| (-0.5 * (k as f32 / sigma).powi(2)).exp();
+    let total: f32 = (-radius..=radius).map(weight).sum();
+    let at = |i: isize| -> f32 {
+        // Point reflection about the ends, clamped for kernels longer than the map.
+        if i < 0 {
+            2.0 * x[0] - x[(-i).min(n - 1) as usize]
+        } else if i >= n {
+            2.0 * x[n as usize - 1] - x[(2 * (n - 1) - i).max(0) as usize]
+        } else {
+            x[i as usize]
+        }
+    };
+    (0..n)
+        .map(|t| {
+            (-radius..=radius)
+                .map(|k| weight(k) * at(t + k))
+                .sum::<f32>()
+                / total
+        })
+        .collect()
 }

@@ -92,12 +92,19 @@ impl Retarget {
 
     /// One frame: `source` local rotations (source layout) to `out` (target layout).
     pub fn apply(&self, source: &[Quat], out: &mut [Quat]) {
-        let mut g_s = vec![Quat::IDENTITY; self.from_joints];
+        let mut scratch = (Vec::new(), Vec::new());
+        self.apply_with(source, out, &mut scratch);
+    }
+
+    /// [`Retarget::apply`] with the global rotations of both rigs kept in `scratch`.
+    fn apply_with(&self, source: &[Quat], out: &mut [Quat], scratch: &mut (Vec<Quat>, Vec<Quat>)) {
+        let (g_s, g_t) = scratch;
+        g_s.resize(self.from_joints, Quat::IDENTITY);
+        g_t.resize(self.to_joints, Quat::IDENTITY);
         for &j in &self.from_order {
             let parent = self.from_parents[j].map_or(Quat::IDENTITY, |p| g_s[p]);
             g_s[j] = parent * source[j];
         }
-        let mut g_t = vec![Quat::IDENTITY; self.to_joints];
         for &j in &self.to_order {
             let parent = self.to_parents[j].map_or(Quat::IDENTITY, |p| g_t[p]);
             match self.rule[j] {
@@ -117,14 +124,15 @@ impl Retarget {
     pub fn apply_frames(&self, source: &[Quat]) -> Vec<Quat> {
         let frames = source.len() / self.from_joints.max(1);
         let mut out = vec![Quat::IDENTITY; frames * self.to_joints];
-        if self.from_joints == 0 {
+        if self.from_joints == 0 || self.to_joints == 0 {
             return out;
         }
+        let mut scratch = (Vec::new(), Vec::new());
         for (src, dst) in source
             .chunks_exact(self.from_joints)
-            .zip(out.chunks_exact_mut(self.to_joints.max(1)))
+            .zip(out.chunks_exact_mut(self.to_joints))
         {
-            self.apply(src, dst);
+            self.apply_with(src, dst, &mut scratch);
         }
         out
     }

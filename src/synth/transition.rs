@@ -54,6 +54,9 @@ pub struct SynthOptions {
     pub search_s: f32,
     /// Length T of each blend, and of the window [t_O, t_O + T] the local switches search.
     pub blend_s: f32,
+    /// σ of the Gaussian that smooths a DTW frame map (0: the warping path's whole frames,
+    /// which repeat and skip library frames where the path runs flat or steep).
+    pub map_smoothing_s: f32,
 }
 
 impl Default for SynthOptions {
@@ -62,8 +65,9 @@ impl Default for SynthOptions {
         SynthOptions {
             time_map: TimeMap::Dtw,
             transitions: Transitions::Local,
-            search_s: 0.25,
+            search_s: 0.5,
             blend_s: 0.3,
+            map_smoothing_s: 0.05,
         }
     }
 }
@@ -224,6 +228,7 @@ pub fn assemble(
     }
     let blend = (options.blend_s.max(0.0) * fps).max(0.0);
     let search = (options.search_s.max(0.0) * fps).round() as usize;
+    let smoothing = options.map_smoothing_s.max(0.0) * fps;
     // Tracks reach far enough for a window, a global and a local blend after it.
     let margin = search + 2 * blend.ceil() as usize + 2;
     let mut source = Source::new(library, layout);
@@ -242,7 +247,7 @@ pub fn assemble(
             } else {
                 (p.end + margin).min(frames - 1)
             };
-            source.track(p, first, end, options.time_map)
+            source.track(p, first, end, options.time_map, smoothing)
         })
         .collect::<Result<Vec<Track>, SynthError>>()?;
 
@@ -319,10 +324,17 @@ pub fn assemble(
     };
     let joints = layout.joints.len();
     let mut rotations = Vec::with_capacity(frames * joints);
+    // Per part, how many switches have finished by frame t (frames rise, so it only grows).
+    let mut finished = [0usize; 6];
     for t in 0..frames {
+        for (p, done) in finished.iter_mut().enumerate() {
+            while *done < switch.len() && switch[*done][p] as f32 + length <= t as f32 {
+                *done += 1;
+            }
+        }
         for (j, joint) in layout.joints.iter().enumerate() {
             let p = joint.part.index();
-            rotations.push(blended(&tracks, &switch, p, j, t, length));
+            rotations.push(blended(&tracks, &switch, finished[p], p, j, t, length));
         }
     }
     Ok(Assembly {
@@ -335,29 +347,24 @@ pub fn assemble(
     })
 }
 
-/// Joint `j` (of part `p`) at frame `t`: the last piece whose switch has finished, then
-/// each later switch under way blended in by its ease weight (switch frames rise with the
-/// boundary, so the first one not yet started ends the list).
+/// Joint `j` (of part `p`) at frame `t`: the piece after the `done` finished switches,
+/// then each later switch under way blended in by its ease weight (switch frames rise with
+/// the boundary, so the first one not yet started ends the list).
 fn blended(
     tracks: &[Track],
     switch: &[[usize; 6]],
+    done: usize,
     p: usize,
     j: usize,
     t: usize,
     length: f32,
 ) -> Quat {
-    let done = |k: usize| switch[k][p] as f32 + length <= t as f32;
-    let base = (0..switch.len())
-        .rev()
-        .find(|&k| done(k))
-        .map_or(0, |k| k + 1);
-    let mut q = tracks[base].pose(t)[j];
-    for k in base..switch.len() {
-        let s = switch[k][p];
-        if s >= t {
+    let mut q = tracks[done].pose(t)[j];
+    for (k, s) in switch.iter().enumerate().skip(done) {
+        if s[p] >= t {
             break;
         }
-        let w = ease((t - s) as f32 / length);
+        let w = ease((t - s[p]) as f32 / length);
         q = slerp(q, tracks[k + 1].pose(t)[j], w);
     }
     q
