@@ -199,6 +199,48 @@ fn mean_error(a: &[Quat], b: &[Quat]) -> f64 {
         / a.len() as f64
 }
 
+/// Each finger chain of `map` at `frame` as a polyline from the wrist through its joints to
+/// its End Site, in the wrist's own frame (for plotting: scripts/plot_hands.py).
+fn hand_chains(
+    bvh: &fmgpu::mocap::Bvh,
+    map: &fmgpu::mocap::HandMap,
+    frame: usize,
+) -> Vec<Vec<[f32; 3]>> {
+    let mut pose = Vec::new();
+    fmgpu::mocap::global_pose(&bvh.skeleton, bvh.motion.frame(frame), &mut pose);
+    let w = pose[map.wrist()];
+    let local = |p: glam::Vec3| (w.rotation.inverse() * (p - w.translation)).to_array();
+    map.parts()
+        .iter()
+        .filter(|p| !p.is_empty())
+        .map(|part| {
+            let mut line = vec![[0.0; 3]];
+            line.extend(part.iter().map(|&j| local(pose[j].translation)));
+            let last = *part.last().unwrap_or(&map.wrist());
+            if let Some(e) = bvh.skeleton.joints[last].end_site {
+                line.push(local(pose[last].transform_point(e)));
+            }
+            line
+        })
+        .collect()
+}
+
+/// Appends the right hand of `truth` and `synth` at `frames` to the plot data.
+fn plot_rows(
+    rows: &mut Vec<serde_json::Value>,
+    name: &str,
+    truth: (&fmgpu::mocap::Bvh, &fmgpu::mocap::Hands),
+    synth: (&fmgpu::mocap::Bvh, &fmgpu::mocap::Hands),
+    frames: &[usize],
+) -> Result<(), Error> {
+    for (label, (bvh, hands)) in [("true", truth), ("synthesised", synth)] {
+        let map = hands.get(HandSide::Right).ok_or("right hand")?;
+        let poses: Vec<_> = frames.iter().map(|&f| hand_chains(bvh, map, f)).collect();
+        rows.push(serde_json::json!({"title": format!("{name}, {label} fingers"), "frames": frames, "poses": poses, "fps": bvh.motion.fps()}));
+    }
+    Ok(())
+}
+
 /// The conversation take with its fingers stripped and re-synthesised: written to /tmp,
 /// and timed over repeated runs.
 fn conversation(
@@ -223,6 +265,18 @@ fn conversation(
     let (out, _, _, _) = synthesise(lib, estimators, backend, &input, &input_hands)?;
     let path = Path::new("/tmp/fmgpu-synth-conversation.bvh");
     write_bvh(path, &out.bvh, &WriteOptions::default())?;
+    let mut rows = Vec::new();
+    plot_rows(
+        &mut rows,
+        "conversation_01",
+        (&original, &hands),
+        (&out.bvh, &out.hands),
+        &[150, 420, 700, 1000],
+    )?;
+    std::fs::write(
+        "/tmp/fmgpu-synth-hands-conversation.json",
+        serde_json::Value::Array(rows).to_string(),
+    )?;
     println!(
         "wrote {} ({} frames, hands added: {:?})",
         path.display(),
@@ -270,6 +324,19 @@ fn zeggs(
     let (out, assemblies, _, _) = synthesise(lib, estimators, backend, &bvh, &hands)?;
     let path = Path::new("/tmp/fmgpu-synth-zeggs.bvh");
     write_bvh(path, &out.bvh, &WriteOptions::default())?;
+    let mut rows = Vec::new();
+    let n = bvh.motion.num_frames;
+    plot_rows(
+        &mut rows,
+        "ZEGGS 067",
+        (&bvh, &hands),
+        (&out.bvh, &out.hands),
+        &[0, n / 4, n / 2, 3 * n / 4],
+    )?;
+    std::fs::write(
+        "/tmp/fmgpu-synth-hands-zeggs.json",
+        serde_json::Value::Array(rows).to_string(),
+    )?;
     println!(
         "wrote {} ({} frames at {:.0} fps)",
         path.display(),
@@ -291,13 +358,27 @@ fn zeggs(
         let back = fmgpu::synth::Retarget::new(&a.layout, &own).apply_frames(&there);
         let j = own.joints.len();
         let sp = |r: &[Quat]| speed(r, j);
+        // The joints the library's rig has too (the fourth, tip joints have no bone length).
+        let mapped: Vec<bool> = own
+            .correspondence(&a.layout)
+            .iter()
+            .map(Option::is_some)
+            .collect();
+        let only = |r: &[Quat]| -> Vec<Quat> {
+            r.iter()
+                .enumerate()
+                .filter(|(k, _)| mapped[k % j])
+                .map(|(_, q)| *q)
+                .collect()
+        };
+        let e = |r: &[Quat]| (mean_error(r, &truth), mean_error(&only(r), &only(&truth)));
+        let (g, r, b) = (e(&got), e(&rest), e(&back));
         println!(
-            "  {side} hand ({} joints, library {}): synthesised {:.2}°, rest pose {:.2}°, own fingers via the library rig and back {:.2}°; speed ratio {:.2}",
-            j,
+            "  {side} hand ({j} joints, {} shared with the library's {}): synthesised {:.2}° ({:.2}° on the shared), \
+             rest pose {:.2}° ({:.2}°), own fingers via the library rig and back {:.2}° ({:.2}°); speed ratio {:.2}",
+            mapped.iter().filter(|m| **m).count(),
             a.layout.joints.len(),
-            mean_error(&got, &truth),
-            mean_error(&rest, &truth),
-            mean_error(&back, &truth),
+            g.0, g.1, r.0, r.1, b.0, b.1,
             sp(&got) / sp(&truth)
         );
     }

@@ -61,7 +61,9 @@ fn add_take(lib: &mut Library, name: &str, poses: &[Quat], cuts: &[usize], phase
 /// Smooth seeded finger motion: every joint turns about a seeded axis by a sum of slow
 /// sinusoids (up to about 60°, at most a few degrees a frame at 60 fps).
 fn smooth_poses(rng: &mut Rng, frames: usize, joints: usize) -> Vec<Quat> {
-    let waves: Vec<(Vec3, [(f32, f32, f32); 2])> = (0..joints)
+    // Per joint: an axis and two (frequency, phase, amplitude) waves.
+    type Waves = (Vec3, [(f32, f32, f32); 2]);
+    let waves: Vec<Waves> = (0..joints)
         .map(|_| {
             let axis = Vec3::new(
                 rng.normal() as f32,
@@ -72,7 +74,7 @@ fn smooth_poses(rng: &mut Rng, frames: usize, joints: usize) -> Vec<Quat> {
             let w = [0, 1].map(|_| {
                 (
                     rng.range_f32(0.3, 1.5),
-                    rng.range_f32(0.0, 6.28),
+                    rng.range_f32(0.0, std::f32::consts::TAU),
                     rng.range_f32(0.1, 0.5),
                 )
             });
@@ -85,7 +87,7 @@ fn smooth_poses(rng: &mut Rng, frames: usize, joints: usize) -> Vec<Quat> {
             waves.iter().map(move |(axis, w)| {
                 let a: f32 = w
                     .iter()
-                    .map(|&(hz, ph, amp)| amp * (6.283 * hz * t + ph).sin())
+                    .map(|&(hz, ph, amp)| amp * (std::f32::consts::TAU * hz * t + ph).sin())
                     .sum();
                 Quat::from_axis_angle(*axis, a)
             })

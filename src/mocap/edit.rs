@@ -190,3 +190,106 @@ fn relaid(bvh: &Bvh, keep: &[usize], insert: &[(usize, Joint)]) -> Bvh {
         },
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::humanoid_skeleton;
+
+    /// The generator's skeleton with every channel of frame f set to f·1000 + channel.
+    fn numbered(frames: usize) -> Bvh {
+        let skeleton = humanoid_skeleton();
+        let width = skeleton.num_channels();
+        let values = (0..frames * width)
+            .map(|k| ((k / width) * 1000 + k % width) as f32)
+            .collect();
+        Bvh {
+            skeleton,
+            motion: Motion {
+                frame_time: 1.0 / 30.0,
+                num_frames: frames,
+                channels_per_frame: width,
+                values,
+            },
+        }
+    }
+
+    #[test]
+    fn removing_and_adding_back_a_finger_restores_the_hierarchy() {
+        let bvh = numbered(3);
+        let s = &bvh.skeleton;
+        let index1 = s.find("RightHandIndex1").unwrap();
+        let chain = [index1, index1 + 1, index1 + 2];
+        let cut = remove_subtrees(&bvh, &[index1]).unwrap();
+        assert_eq!(cut.skeleton.joints.len(), s.joints.len() - 3);
+        assert!(cut.skeleton.find("RightHandIndex2").is_none());
+        cut.validate().unwrap();
+        // Every kept channel keeps its values, found by joint name.
+        for j in &cut.skeleton.joints {
+            let o = &s.joints[s.find(&j.name).unwrap()];
+            for f in 0..3 {
+                let got = &cut.motion.frame(f)[j.first_channel..j.first_channel + j.channels.len()];
+                let want =
+                    &bvh.motion.frame(f)[o.first_channel..o.first_channel + o.channels.len()];
+                assert_eq!(got, want, "{}", j.name);
+            }
+        }
+        let added: Vec<NewJoint> = chain
+            .iter()
+            .enumerate()
+            .map(|(k, &j)| NewJoint {
+                name: s.joints[j].name.clone(),
+                parent: k.checked_sub(1),
+                offset: s.joints[j].offset,
+                channels: s.joints[j].channels.clone(),
+                end_site: s.joints[j].end_site,
+            })
+            .collect();
+        let hand = cut.skeleton.find("RightHand").unwrap();
+        let (back, at) = insert_subtree(&cut, hand, &added).unwrap();
+        back.validate().unwrap();
+        // After the hand's last descendant (the little finger), so not where it was; the
+        // written file lists joints in this order and reads back the same.
+        assert_eq!(at.len(), 3);
+        assert_eq!(back.skeleton.joints[at[0]].parent, Some(hand));
+        assert_eq!(back.skeleton.joints[at[2]].parent, Some(at[1]));
+        assert_eq!(
+            back.skeleton.joints[at[2]].end_site,
+            s.joints[chain[2]].end_site
+        );
+        assert!(back.skeleton.joints[at[0] - 1]
+            .name
+            .starts_with("RightHandPinky"));
+        for f in 0..3 {
+            for k in at.iter().flat_map(|&j| {
+                let j = &back.skeleton.joints[j];
+                j.first_channel..j.first_channel + j.channels.len()
+            }) {
+                assert_eq!(back.motion.frame(f)[k], 0.0);
+            }
+        }
+        let text = crate::mocap::bvh_to_string(&back, &Default::default()).unwrap();
+        let reread = crate::mocap::parse_bvh(text.as_bytes()).unwrap();
+        assert_eq!(reread, back);
+    }
+
+    #[test]
+    fn bad_edits_are_refused() {
+        let bvh = numbered(1);
+        assert!(matches!(
+            remove_subtrees(&bvh, &[999]),
+            Err(EditError::NoJoint { index: 999, .. })
+        ));
+        let joint = |name: &str, parent| NewJoint {
+            name: name.into(),
+            parent,
+            offset: Vec3::X,
+            channels: vec![Channel::Zrotation],
+            end_site: None,
+        };
+        let err = insert_subtree(&bvh, 0, &[joint("Spine", None)]).unwrap_err();
+        assert_eq!(err, EditError::DuplicateName("Spine".into()));
+        let err = insert_subtree(&bvh, 0, &[joint("A", Some(0))]).unwrap_err();
+        assert!(matches!(err, EditError::BadParent { .. }));
+    }
+}

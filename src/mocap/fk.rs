@@ -753,6 +753,40 @@ mod tests {
     }
 
     #[test]
+    fn euler_near_gives_the_same_rotation_nearest_the_hint() {
+        let mut rng = crate::rng::Rng::new(17);
+        for _ in 0..2000 {
+            let order = EulerOrder::ALL[rng.below(6)];
+            let q = Quat::from_euler(
+                EulerRot::XYZ,
+                rng.range_f32(-3.1, 3.1),
+                rng.range_f32(-3.1, 3.1),
+                rng.range_f32(-3.1, 3.1),
+            );
+            let near = [0, 1, 2].map(|_| rng.range_f32(-700.0, 700.0));
+            let e = quat_to_euler_near(order, q, near);
+            let back = euler_to_quat(order, e);
+            assert!(back.dot(q).abs() > 1.0 - 1e-5, "{order}: {e:?} is not {q}");
+            // Each angle within half a turn of its hint, and the pair no farther from the
+            // hint than the principal angles unwrapped the same way.
+            for k in 0..3 {
+                assert!(
+                    (e[k] - near[k]).abs() <= 180.001,
+                    "{order}: {e:?} vs {near:?}"
+                );
+            }
+            let p = quat_to_euler(order, q);
+            let unwrap = |x: f32, to: f32| x - 360.0 * ((x - to) / 360.0).round();
+            let cost = |a: [f32; 3]| {
+                (0..3)
+                    .map(|k| (unwrap(a[k], near[k]) - near[k]).abs())
+                    .sum::<f32>()
+            };
+            assert!(cost(e) <= cost(p) + 1e-3);
+        }
+    }
+
+    #[test]
     fn non_finite_angles_give_nan_not_a_panic() {
         let (s, c) = half_angle_sin_cos4(Vec4::new(f32::NAN, f32::INFINITY, 10.0, 0.0));
         assert!(s.x.is_nan() && c.x.is_nan() && s.y.is_nan());

@@ -230,3 +230,61 @@ pub fn finger_rotations(skeleton: &Skeleton, motion: &Motion, map: &HandMap) -> 
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::humanoid_skeleton;
+    use crate::mocap::detect_hands;
+
+    #[test]
+    fn layouts_stored_before_the_hierarchy_fields_fall_back_to_part_and_rank() {
+        let s = humanoid_skeleton();
+        let hands = detect_hands(&s).unwrap();
+        let full = HandLayout::of(&s, hands.get(HandSide::Right).unwrap());
+        // As a library written before `parent`, `bone` and `forearm` existed stores it.
+        let mut json = serde_json::to_value(&full).unwrap();
+        json.as_object_mut().unwrap().remove("forearm");
+        for j in json["joints"].as_array_mut().unwrap() {
+            j.as_object_mut().unwrap().remove("parent");
+            j.as_object_mut().unwrap().remove("bone");
+        }
+        let old: HandLayout = serde_json::from_value(json).unwrap();
+        assert_eq!(old.forearm, None);
+        assert!(old
+            .joints
+            .iter()
+            .all(|j| j.parent.is_none() && j.bone.is_none()));
+        assert_eq!(old.parents(), full.parents());
+        assert_eq!(old.rest_positions(), full.rest_positions());
+        // Inner joints find their bone in the next joint's offset; tips, having no End Site
+        // stored, continue their own offset's direction.
+        let parents = full.parents();
+        for (j, (a, b)) in old.bones().iter().zip(full.bones()).enumerate() {
+            if parents.contains(&Some(j)) {
+                assert_eq!(*a, b, "{}", full.joints[j].name);
+            } else {
+                assert_eq!(*a, Vec3::from(full.joints[j].offset));
+            }
+        }
+        // The new fields as HandLayout::of fills them, for the generator's rig.
+        let index1 = full
+            .joints
+            .iter()
+            .position(|j| j.name == "RightHandIndex1")
+            .unwrap();
+        assert_eq!(full.joints[index1].parent.as_deref(), Some("RightHand"));
+        assert_eq!(
+            full.joints[index1 + 1].parent.as_deref(),
+            Some("RightHandIndex1")
+        );
+        assert_eq!(full.joints[index1].bone, Some([-4.0, 0.0, 0.0]));
+        assert_eq!(full.joints[index1 + 2].bone, Some([-2.2, 0.0, 0.0]));
+        assert_eq!(full.forearm, Some([-27.0, 0.0, 0.0]));
+        assert!(
+            (full.hand_length() - 19.24).abs() < 0.05,
+            "{}",
+            full.hand_length()
+        );
+    }
+}

@@ -146,9 +146,8 @@ impl<'a> Source<'a> {
         }
         let s = lib.segments[seg];
         let joints = lib.layouts[s.layout as usize].joints.len();
-        if !self.fingers.contains_key(&(seg as u32)) {
-            let f = lib.fingers(seg)?.into_owned();
-            self.fingers.insert(seg as u32, f);
+        if let std::collections::hash_map::Entry::Vacant(e) = self.fingers.entry(seg as u32) {
+            e.insert(lib.fingers(seg)?.into_owned());
         }
         let f = (frame - s.start as i64) as usize;
         let src = &self.fingers[&(seg as u32)][f * joints..(f + 1) * joints];

@@ -5,7 +5,7 @@ use crate::mocap::fk::{quat_to_euler_near, EulerOrder};
 use crate::mocap::hand::HandMap;
 use crate::mocap::{Bvh, Joint};
 use crate::motion::fingers::{finger_joint_indices, HandLayout};
-use glam::{Quat, Vec3};
+use glam::Quat;
 
 /// The angles (degrees) for `joint`'s rotation channels, in the order listed, nearest
 /// `near`. Three channels about three axes are exact; one channel gets the twist of `q`
@@ -25,7 +25,7 @@ fn channel_angles(joint: &Joint, q: Quat, near: &[f32]) -> Result<Vec<f32>, Synt
     match axes.as_slice() {
         [] => Ok(Vec::new()),
         [a] => {
-            let v = Vec3::from(q.xyz());
+            let v = q.xyz();
             let twist = 2.0 * v[*a].atan2(q.w).to_degrees();
             Ok(vec![twist - 360.0 * ((twist - near[0]) / 360.0).round()])
         }

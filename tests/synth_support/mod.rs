@@ -94,7 +94,7 @@ pub fn curled_rest(skeleton: &Skeleton, map: &HandMap, seed: u64) -> Skeleton {
             if k > 0 {
                 out.joints[j].offset = turn * skeleton.joints[j].offset;
             }
-            turn = turn * r;
+            turn *= r;
             if let Some(e) = skeleton.joints[j].end_site {
                 out.joints[j].end_site = Some(turn * e);
             }
