@@ -434,3 +434,21 @@ fn an_independent_reader_reads_the_synthesised_file() {
     bvhio_check(&file, &expect_file);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn fingers_that_do_not_fit_the_input_are_refused_with_a_clear_error() {
+    let input = gesture(GestureType::Big);
+    let mut fingers = fingers_of(&input);
+    let mut hands = detect_hands(&input.skeleton).expect("hands");
+    hands.right = None;
+    let err = write_fingers(&input, &hands, &fingers).expect_err("no right hand");
+    assert_eq!(
+        err.to_string(),
+        "the input has no right hand (no wrist found for it)"
+    );
+    let hands = detect_hands(&input.skeleton).expect("hands");
+    fingers[0].rotations.pop();
+    let err = write_fingers(&input, &hands, &fingers).expect_err("a rotation short");
+    assert!(err.to_string().starts_with("left hand: "), "{err}");
+    assert!(err.to_string().contains("finger rotations given"), "{err}");
+}

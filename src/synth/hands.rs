@@ -39,6 +39,11 @@ pub fn finger_joint_name(
         }
     };
     let strip = |suffix: &str| wrist.strip_suffix(suffix).unwrap_or(wrist).to_string();
+    // `_l`, `.L`: the side marker at the end of the wrist's name.
+    let last_chars = |n: usize| -> String {
+        let chars: Vec<char> = wrist.chars().collect();
+        chars[chars.len().saturating_sub(n)..].iter().collect()
+    };
     match convention {
         Convention::HumanIk | Convention::Mixamo | Convention::PerceptionNeuron => {
             format!("{wrist}{}{n}", finger(false, "Middle"))
@@ -59,12 +64,11 @@ pub fn finger_joint_name(
         Convention::SmplX => format!("{}_{}{n}", side.name(), finger(true, "Middle")),
         // `hand_l` → `index_01_l`.
         Convention::Unreal => {
-            let suffix = &wrist[wrist.len().saturating_sub(2)..];
-            format!("{}_{n:02}{suffix}", finger(true, "Middle"))
+            format!("{}_{n:02}{}", finger(true, "Middle"), last_chars(2))
         }
         // `DEF-hand.L` → `DEF-thumb.01.L`, `DEF-f_index.01.L`, `DEF-palm.01.L`.
         Convention::Rigify => {
-            let suffix = &wrist[wrist.len().saturating_sub(2)..];
+            let suffix = last_chars(2);
             let prefix = if wrist.starts_with("DEF-") {
                 "DEF-"
             } else {
@@ -79,7 +83,7 @@ pub fn finger_joint_name(
         }
         // `lHand` → `lIndex1`, `lMid1`, `lCarpal1`.
         Convention::Daz => {
-            let l = &wrist[..wrist.len().min(1)];
+            let l: String = wrist.chars().take(1).collect();
             match part {
                 HandPart::Palm => format!("{l}Carpal{n}"),
                 _ => format!("{l}{}{n}", finger(false, "Mid")),

@@ -91,6 +91,9 @@ impl Retarget {
     }
 
     /// One frame: `source` local rotations (source layout) to `out` (target layout).
+    ///
+    /// # Panics
+    /// If `source` or `out` is shorter than its layout's joints ([`Retarget::joints`]).
     pub fn apply(&self, source: &[Quat], out: &mut [Quat]) {
         let mut scratch = (Vec::new(), Vec::new());
         self.apply_with(source, out, &mut scratch);

@@ -70,7 +70,10 @@ pub fn write_rotations(
             .map(|c| joint.first_channel + c)
             .collect();
         // The first frame is written near the input's own angles (zero for added joints).
-        let mut near: Vec<f32> = slots.iter().map(|&c| bvh.motion.values[c]).collect();
+        let mut near: Vec<f32> = slots
+            .iter()
+            .map(|&c| bvh.motion.values.get(c).copied().unwrap_or(0.0))
+            .collect();
         near.resize(3, 0.0);
         for f in 0..frames {
             let angles = channel_angles(&joint, rotations[f * joints.len() + k], &near)?;
