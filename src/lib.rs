@@ -5,7 +5,8 @@
 //!
 //! The data flows one way: files ([`mocap`]) → wrist trajectories, segments and features
 //! ([`motion`], computed on an [`engine::Backend`]) → a motion [`library`] → phase, gesture
-//! type and retrieval ([`estimate`]) → cross-validation ([`eval`]). [`dataset`] generates
+//! type and retrieval ([`estimate`]) → finger motion assembled, retargeted and written back
+//! ([`synth`]); cross-validation ([`eval`]) runs the same estimation. [`dataset`] generates
 //! labelled gesture captures to test and benchmark with.
 //!
 //! ```

@@ -87,6 +87,7 @@ fn a_rig_with_differently_curled_rest_bones_gets_the_same_hand_shape() {
             "seed {seed}: rest bones differ by at most {turned}°"
         );
         let err = worst_error(&source, target, |_, p| p);
+        eprintln!("seed {seed}: worst point {err:.2e} hand lengths away");
         assert!(
             err <= TOLERANCE_HAND_LENGTHS,
             "seed {seed}: a point lands {err} hand lengths away"
@@ -107,6 +108,7 @@ fn a_turned_and_scaled_hand_gets_the_same_shape_relative_to_the_hand() {
         target = turned_hand(&target, hands.get(side).expect("hand"), turn, scale);
     }
     let err = worst_error(&source, target, |_, p| turn * p * scale);
+    eprintln!("turned and scaled: worst point {err:.2e} hand lengths away");
     // Distances here are in the source's hand lengths; the target's are 1.25 times longer.
     assert!(
         err <= TOLERANCE_HAND_LENGTHS * scale,

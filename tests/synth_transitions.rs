@@ -404,6 +404,14 @@ fn costs_and_switch_frames_match_a_case_computed_by_hand() {
     assert_eq!(t.part_frames[HandPart::Middle.index()], Some(40));
     assert_eq!(t.part_frames[HandPart::Palm.index()], None);
     assert!((t.local_cost - 0.12 / dof).abs() < 1e-6, "{}", t.local_cost);
+    // As a report would print it.
+    let json = serde_json::to_value(t).expect("json");
+    assert_eq!(json["from"], "passive");
+    assert_eq!(json["global_frame"], 40);
+    assert_eq!(
+        json["part_frames"],
+        serde_json::json!({"thumb": 40, "index": 50, "middle": 40, "ring": 40, "little": 40})
+    );
     // The blend: the index starts at 50 and is done at 68 (past the take: held), halfway
     // (weight ½) at 59.
     let at = |f: usize, k: usize| a.rotations[f * j + k];

@@ -452,3 +452,55 @@ fn fingers_that_do_not_fit_the_input_are_refused_with_a_clear_error() {
     assert!(err.to_string().starts_with("left hand: "), "{err}");
     assert!(err.to_string().contains("finger rotations given"), "{err}");
 }
+
+#[test]
+fn added_hands_continue_a_turned_and_longer_forearm() {
+    // An A-pose-like rig: the right forearm's rest vector to the wrist turned 40° down and
+    // 1.2 times longer than the library's. The added hand is the library's turned and
+    // scaled alike, and its fingers take the library's shapes turned and scaled alike.
+    let original = gesture(GestureType::Small);
+    let mut input = strip_fingers(&original);
+    let turn = glam::Quat::from_rotation_z(40f32.to_radians());
+    let wrist = input.skeleton.find("RightHand").expect("wrist");
+    input.skeleton.joints[wrist].offset = turn * input.skeleton.joints[wrist].offset * 1.2;
+    let hands = detect_hands(&input.skeleton).expect("hands");
+    let fingers = fingers_of(&original);
+    let out = write_fingers(&input, &hands, &fingers).expect("synth");
+    let right = out.hands.get(HandSide::Right).expect("right");
+    let s = &out.bvh.skeleton;
+    let o = &original.skeleton;
+    for part in HandPart::FINGERS {
+        let (got, want) = (
+            right.part(part),
+            detect_hands(o)
+                .unwrap()
+                .get(HandSide::Right)
+                .unwrap()
+                .part(part)
+                .to_vec(),
+        );
+        for (&g, &w) in got.iter().zip(&want) {
+            let expect = turn * o.joints[w].offset * 1.2;
+            assert!(
+                (s.joints[g].offset - expect).length() < 1e-4,
+                "{}: {} vs {expect}",
+                s.joints[g].name,
+                s.joints[g].offset
+            );
+        }
+    }
+    let length = fingers[1].layout.hand_length();
+    let a = hand_points(
+        &original,
+        detect_hands(o).unwrap().get(HandSide::Right).unwrap(),
+    );
+    let b = hand_points(&out.bvh, right);
+    for (pa, pb) in a.iter().zip(&b) {
+        for (p, q) in pa.iter().zip(pb) {
+            assert!(
+                (turn * *p * 1.2 - *q).length() <= 1e-3 * length * 1.2,
+                "{p} vs {q}"
+            );
+        }
+    }
+}

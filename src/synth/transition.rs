@@ -84,12 +84,28 @@ pub struct Transition {
     /// t_O: the frame of least whole-hand distance in `window`.
     pub global_frame: usize,
     /// Each part's own switch frame in [t_O, t_O + T] (`None` for parts the layout lacks),
-    /// in [`HandPart::ALL`] order.
+    /// in [`HandPart::ALL`] order; serialised as an object keyed by part name.
+    #[serde(serialize_with = "by_part_name")]
     pub part_frames: [Option<usize>; 6],
     /// Eq. 12 at t_O for the whole hand.
     pub global_cost: f32,
     /// Eq. 12 with every part at its own switch frame.
     pub local_cost: f32,
+}
+
+/// `{"thumb": 40, "index": 50, …}`, parts the layout lacks left out.
+fn by_part_name<S: serde::Serializer>(
+    frames: &[Option<usize>; 6],
+    s: S,
+) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeMap;
+    let mut map = s.serialize_map(None)?;
+    for part in HandPart::ALL {
+        if let Some(f) = frames[part.index()] {
+            map.serialize_entry(part.name(), &f)?;
+        }
+    }
+    map.end()
 }
 
 impl Transition {
