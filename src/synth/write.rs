@@ -7,40 +7,63 @@ use crate::mocap::{Bvh, Joint};
 use crate::motion::fingers::{finger_joint_indices, HandLayout};
 use glam::Quat;
 
-/// The angles (degrees) for `joint`'s rotation channels, in the order listed, nearest
-/// `near`. Three channels about three axes are exact; one channel gets the twist of `q`
-/// about its axis; two get the first two angles of the three-axis order that ends with the
-/// missing axis (exact when the rotation has no part about it).
-fn channel_angles(joint: &Joint, q: Quat, near: &[f32]) -> Result<Vec<f32>, SynthError> {
-    let axes: Vec<usize> = joint
-        .channels
-        .iter()
-        .filter(|c| c.is_rotation())
-        .map(|c| c.axis())
-        .collect();
-    let unsupported = || SynthError::RotationChannels {
-        joint: joint.name.clone(),
-        count: axes.len(),
-    };
-    match axes.as_slice() {
-        [] => Ok(Vec::new()),
-        [a] => {
-            let v = q.xyz();
-            let twist = 2.0 * v[*a].atan2(q.w).to_degrees();
-            Ok(vec![twist - 360.0 * ((twist - near[0]) / 360.0).round()])
-        }
-        [a, b] if a != b => {
-            let c = 3 - a - b;
-            let order = EulerOrder::ALL
-                .into_iter()
-                .find(|o| o.axes() == [*a, *b, c])
-                .ok_or_else(unsupported)?;
-            let e = quat_to_euler_near(order, q, [near[0], near[1], 0.0]);
-            Ok(vec![e[0], e[1]])
-        }
-        _ => {
-            let order = EulerOrder::from_channels(&joint.channels).ok_or_else(unsupported)?;
-            Ok(quat_to_euler_near(order, q, [near[0], near[1], near[2]]).to_vec())
+/// How a joint's rotation channels take a rotation, worked out once per joint. Three
+/// channels about three axes are exact; one channel gets the twist of the rotation about its
+/// axis; two get the first two angles of the three-axis order that ends with the missing
+/// axis (exact when the rotation has no part about it).
+#[derive(Clone, Copy)]
+enum Channels {
+    None,
+    Twist(usize),
+    Two(EulerOrder),
+    Three(EulerOrder),
+}
+
+impl Channels {
+    fn of(joint: &Joint) -> Result<Channels, SynthError> {
+        let axes: Vec<usize> = joint
+            .channels
+            .iter()
+            .filter(|c| c.is_rotation())
+            .map(|c| c.axis())
+            .collect();
+        let unsupported = || SynthError::RotationChannels {
+            joint: joint.name.clone(),
+            count: axes.len(),
+        };
+        Ok(match axes.as_slice() {
+            [] => Channels::None,
+            [a] => Channels::Twist(*a),
+            [a, b] if a != b => Channels::Two(
+                EulerOrder::ALL
+                    .into_iter()
+                    .find(|o| o.axes() == [*a, *b, 3 - a - b])
+                    .ok_or_else(unsupported)?,
+            ),
+            _ => {
+                Channels::Three(EulerOrder::from_channels(&joint.channels).ok_or_else(unsupported)?)
+            }
+        })
+    }
+
+    /// The angles (degrees) in the order the channels list them, nearest `near`, and how
+    /// many there are.
+    fn angles(self, q: Quat, near: [f32; 3]) -> ([f32; 3], usize) {
+        match self {
+            Channels::None => ([0.0; 3], 0),
+            Channels::Twist(a) => {
+                let twist = 2.0 * q.xyz()[a].atan2(q.w).to_degrees();
+                (
+                    [
+                        twist - 360.0 * ((twist - near[0]) / 360.0).round(),
+                        0.0,
+                        0.0,
+                    ],
+                    1,
+                )
+            }
+            Channels::Two(order) => (quat_to_euler_near(order, q, [near[0], near[1], 0.0]), 2),
+            Channels::Three(order) => (quat_to_euler_near(order, q, near), 3),
         }
     }
 }
@@ -64,23 +87,23 @@ pub fn write_rotations(
     }
     let width = bvh.motion.channels_per_frame;
     for (k, &j) in joints.iter().enumerate() {
-        let joint = bvh.skeleton.joints[j].clone();
+        let joint = &bvh.skeleton.joints[j];
+        let plan = Channels::of(joint)?;
         let slots: Vec<usize> = (0..joint.channels.len())
             .filter(|&c| joint.channels[c].is_rotation())
             .map(|c| joint.first_channel + c)
             .collect();
         // The first frame is written near the input's own angles (zero for added joints).
-        let mut near: Vec<f32> = slots
-            .iter()
-            .map(|&c| bvh.motion.values.get(c).copied().unwrap_or(0.0))
-            .collect();
-        near.resize(3, 0.0);
+        let mut near = [0.0f32; 3];
+        for (n, &c) in near.iter_mut().zip(&slots) {
+            *n = bvh.motion.values.get(c).copied().unwrap_or(0.0);
+        }
         for f in 0..frames {
-            let angles = channel_angles(&joint, rotations[f * joints.len() + k], &near)?;
-            for (&c, &a) in slots.iter().zip(&angles) {
+            let (angles, count) = plan.angles(rotations[f * joints.len() + k], near);
+            for (&c, &a) in slots.iter().zip(&angles[..count]) {
                 bvh.motion.values[f * width + c] = a;
             }
-            near[..angles.len()].copy_from_slice(&angles);
+            near = angles;
         }
     }
     Ok(())
