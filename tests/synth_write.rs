@@ -447,6 +447,13 @@ fn fingers_that_do_not_fit_the_input_are_refused_with_a_clear_error() {
         "the input has no right hand (no wrist found for it)"
     );
     let hands = detect_hands(&input.skeleton).expect("hands");
+    let mut mirrored = fingers.clone();
+    mirrored[0].side = HandSide::Right;
+    let err = write_fingers(&input, &hands, &mirrored[..1]).expect_err("a left hand's motion");
+    assert_eq!(
+        err.to_string(),
+        "right hand: the finger motion given is of a left hand (fingers are not mirrored)"
+    );
     fingers[0].rotations.pop();
     let err = write_fingers(&input, &hands, &fingers).expect_err("a rotation short");
     assert!(err.to_string().starts_with("left hand: "), "{err}");

@@ -80,6 +80,10 @@ pub enum SynthError {
     #[error("the input has no {0} hand (no wrist found for it)")]
     NoHand(HandSide),
     #[error(
+        "{side} hand: the finger motion given is of a {layout} hand (fingers are not mirrored)"
+    )]
+    SideMismatch { side: HandSide, layout: HandSide },
+    #[error(
         "{side} hand: {found} finger rotations given, {expected} needed (frames × finger joints)"
     )]
     RotationCount {
@@ -143,6 +147,12 @@ pub fn write_fingers(
     let mut maps = hands.clone();
     let mut added = Vec::new();
     for f in fingers {
+        if f.layout.side != f.side {
+            return Err(SynthError::SideMismatch {
+                side: f.side,
+                layout: f.layout.side,
+            });
+        }
         let map = maps.get(f.side).ok_or(SynthError::NoHand(f.side))?;
         if !map.has_fingers() && !f.layout.joints.is_empty() {
             let (b, m) = add_hand(&bvh, &maps, f.side, &f.layout)?;
