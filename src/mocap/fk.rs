@@ -270,6 +270,29 @@ pub fn quat_to_euler(order: EulerOrder, q: Quat) -> [f32; 3] {
     [a.to_degrees(), b.to_degrees(), c.to_degrees()]
 }
 
+/// The angles of [`quat_to_euler`] closest to `near` (degrees, listed in `order`): of the
+/// two solutions of a three-axis order, (a, b, c) and (a + 180, 180 − b, c + 180), each
+/// angle unwrapped by whole turns towards `near`, the one nearer `near` in total. Writing a
+/// motion frame by frame with the previous frame's angles as `near` keeps every channel
+/// continuous (no 360° jumps, no flip of the middle angle past ±90°), which keyframe
+/// tools that resample or filter curves need.
+pub fn quat_to_euler_near(order: EulerOrder, q: Quat, near: [f32; 3]) -> [f32; 3] {
+    let [a, b, c] = quat_to_euler(order, q);
+    let unwrap = |x: f32, to: f32| x - 360.0 * ((x - to) / 360.0).round();
+    let fit = |s: [f32; 3]| {
+        let u = [0, 1, 2].map(|k| unwrap(s[k], near[k]));
+        let cost: f32 = (0..3).map(|k| (u[k] - near[k]).abs()).sum();
+        (u, cost)
+    };
+    let (first, c1) = fit([a, b, c]);
+    let (second, c2) = fit([a + 180.0, 180.0 - b, c + 180.0]);
+    if c2 < c1 {
+        second
+    } else {
+        first
+    }
+}
+
 /// How FK treats lengths. BVH has no unit field: `file_unit` is what the user says the file is
 /// in (centimetres by default), `output_unit` what the transforms' translations come out in
 /// (`None`: the file's unit, no conversion). Offsets, End Sites and position channels are
@@ -727,6 +750,40 @@ mod tests {
         check([0.0, -0.0, 360.0, 720.0]);
         check([4.0e5, -4.6e5, 4.7e5, 1.0]);
         check([1.0e6, 5.0e7, -3.0e8, 12.5]);
+    }
+
+    #[test]
+    fn euler_near_gives_the_same_rotation_nearest_the_hint() {
+        let mut rng = crate::rng::Rng::new(17);
+        for _ in 0..2000 {
+            let order = EulerOrder::ALL[rng.below(6)];
+            let q = Quat::from_euler(
+                EulerRot::XYZ,
+                rng.range_f32(-3.1, 3.1),
+                rng.range_f32(-3.1, 3.1),
+                rng.range_f32(-3.1, 3.1),
+            );
+            let near = [0, 1, 2].map(|_| rng.range_f32(-700.0, 700.0));
+            let e = quat_to_euler_near(order, q, near);
+            let back = euler_to_quat(order, e);
+            assert!(back.dot(q).abs() > 1.0 - 1e-5, "{order}: {e:?} is not {q}");
+            // Each angle within half a turn of its hint, and the pair no farther from the
+            // hint than the principal angles unwrapped the same way.
+            for k in 0..3 {
+                assert!(
+                    (e[k] - near[k]).abs() <= 180.001,
+                    "{order}: {e:?} vs {near:?}"
+                );
+            }
+            let p = quat_to_euler(order, q);
+            let unwrap = |x: f32, to: f32| x - 360.0 * ((x - to) / 360.0).round();
+            let cost = |a: [f32; 3]| {
+                (0..3)
+                    .map(|k| (unwrap(a[k], near[k]) - near[k]).abs())
+                    .sum::<f32>()
+            };
+            assert!(cost(e) <= cost(p) + 1e-3);
+        }
     }
 
     #[test]
