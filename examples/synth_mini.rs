@@ -19,7 +19,7 @@ use fmgpu::library::build::{analyse_file, build_library, BuildOptions, LabelSour
 use fmgpu::library::Library;
 use fmgpu::mocap::HandSide;
 use fmgpu::motion::analysis::{take_features, HandTake};
-use fmgpu::synth::{assemble, working_layout, Piece, SynthOptions, TimeMap, Transitions};
+use fmgpu::synth::{assemble, Piece, SynthOptions, TimeMap, Transitions};
 use glam::Quat;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -90,7 +90,7 @@ struct Tally {
 fn run(library: &Library, cases: &[Case], options: &SynthOptions) -> Result<Tally, Error> {
     let mut tally = Tally::default();
     for case in cases {
-        let layout = working_layout(library, case.take.side).ok_or("no layout")?;
+        let layout = library.working_layout(case.take.side).ok_or("no layout")?;
         let (truth_layout, truth) = case.take.fingers.as_ref().ok_or("no true fingers")?;
         assert_eq!(truth_layout.joints.len(), layout.joints.len());
         let pieces = pieces(&case.estimates, library);
@@ -161,13 +161,13 @@ fn synthesise(
     let mut assemblies = Vec::new();
     let mut assembling = 0.0;
     for est in estimators {
-        let Some(map) = hands.get(est.side) else {
+        let Some(map) = hands.get(est.side()) else {
             continue;
         };
         let take = fmgpu::motion::analysis::analyze_hand(bvh, map, &Default::default())?;
         let features = take_features(backend, &[&take])?.remove(0);
         let estimates = est.estimate(&take, &features)?;
-        let layout = working_layout(lib, est.side).ok_or("no layout")?;
+        let layout = lib.working_layout(est.side()).ok_or("no layout")?;
         let started = Instant::now();
         let a = assemble(
             lib,
@@ -179,7 +179,7 @@ fn synthesise(
         )?;
         assembling += started.elapsed().as_secs_f64();
         fingers.push(fmgpu::synth::HandFingers {
-            side: est.side,
+            side: est.side(),
             layout: a.layout.clone(),
             rotations: a.rotations.clone(),
         });

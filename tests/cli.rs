@@ -201,3 +201,137 @@ fn eval_reports_every_method_as_json() {
         ["or", "and", "sum", "printed", "gaussian", "pooled", "knn"]
     );
 }
+
+/// `strip-fingers` then `synth`: the body-only take comes back with both hands, the body
+/// channels as they were, a report that scores the fingers against the original take; with
+/// several inputs `-o` is a folder mirroring their names, a bad input is skipped with its
+/// reason and a non-zero exit, and no half-written output is left.
+#[test]
+fn synth_gives_a_body_only_take_its_fingers_back() {
+    let dir = temp_dir("synth");
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    let lib = dir.join("g.fmlib");
+    let o = fmgpu(&[
+        "index",
+        &mini("gestures"),
+        "--labels",
+        &mini("labels.csv"),
+        "-o",
+        &s(&lib),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let original = mini("freeform/debate_01.bvh");
+    let body = dir.join("body.bvh");
+    let o = fmgpu(&["strip-fingers", &original, "-o", &s(&body)]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("30 finger joints removed"),
+        "{}",
+        text(&o)
+    );
+
+    let out = dir.join("with_fingers.bvh");
+    let report = dir.join("report.json");
+    let o = fmgpu(&[
+        "synth",
+        &s(&body),
+        "--library",
+        &s(&lib),
+        "-o",
+        &s(&out),
+        "--report",
+        &s(&report),
+        "--truth",
+        &original,
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let written = fmgpu::mocap::read_bvh(&out).expect("the output reads back");
+    let input = fmgpu::mocap::read_bvh(&body).expect("body");
+    let hands = fmgpu::mocap::detect_hands(&written.skeleton).expect("hands");
+    assert!(hands
+        .get(fmgpu::mocap::HandSide::Left)
+        .is_some_and(|h| h.has_fingers()));
+    assert!(hands
+        .get(fmgpu::mocap::HandSide::Right)
+        .is_some_and(|h| h.has_fingers()));
+    // Every body joint's channels carry the input's values exactly.
+    for (j, joint) in input.skeleton.joints.iter().enumerate() {
+        let w = written.skeleton.find(&joint.name).expect("body joint kept");
+        let (a, b) = (&input.skeleton.joints[j], &written.skeleton.joints[w]);
+        assert_eq!(a.channels, b.channels, "{}", joint.name);
+        for f in 0..input.motion.num_frames {
+            let x = &input.motion.frame(f)[a.first_channel..a.first_channel + a.channels.len()];
+            let y = &written.motion.frame(f)[b.first_channel..b.first_channel + b.channels.len()];
+            assert_eq!(x, y, "{} frame {f}", joint.name);
+        }
+    }
+    let r: Value = serde_json::from_slice(&std::fs::read(&report).expect("report")).expect("json");
+    let right = r["hands"]
+        .as_array()
+        .expect("hands")
+        .iter()
+        .find(|h| h["hand"] == "right")
+        .expect("right hand");
+    assert_eq!(right["fingers_added"], true);
+    let e = &right["error"];
+    let (got, mean) = (
+        e["synthesised_deg"].as_f64().expect("error"),
+        e["library_mean_pose_deg"].as_f64().expect("mean pose"),
+    );
+    assert!(
+        got < mean,
+        "synthesised {got}° vs the library's mean pose {mean}°"
+    );
+    assert!(right["transitions"]
+        .as_array()
+        .is_some_and(|t| !t.is_empty()));
+
+    // Several inputs to a folder; a broken file among them is skipped, the rest written.
+    let inputs = dir.join("inputs");
+    std::fs::create_dir_all(inputs.join("sub")).unwrap();
+    std::fs::copy(&body, inputs.join("a.bvh")).unwrap();
+    std::fs::copy(&original, inputs.join("sub/b.bvh")).unwrap();
+    std::fs::write(inputs.join("broken.bvh"), "HIERARCHY\nROOT Hips\n{\n").unwrap();
+    let outdir = dir.join("out");
+    let o = fmgpu(&[
+        "synth",
+        &s(&inputs),
+        "--library",
+        &s(&lib),
+        "-o",
+        &s(&outdir),
+    ]);
+    assert!(
+        !o.status.success(),
+        "a skipped input must fail the run: {}",
+        text(&o)
+    );
+    assert!(text(&o).contains("broken.bvh"), "{}", text(&o));
+    assert!(outdir.join("a.bvh").is_file() && outdir.join("sub/b.bvh").is_file());
+    assert!(!outdir.join("broken.bvh").exists());
+    let leftovers: Vec<_> = walk(&outdir)
+        .into_iter()
+        .filter(|p| p.extension().is_none_or(|e| e != "bvh"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    // An output that would replace its input is refused before anything is written.
+    let o = fmgpu(&["synth", &s(&body), "--library", &s(&lib), "-o", &s(&body)]);
+    assert!(
+        !o.status.success() && text(&o).contains("replace its input"),
+        "{}",
+        text(&o)
+    );
+}
+
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).expect("dir") {
+        let p = e.expect("entry").path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}

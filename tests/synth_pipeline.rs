@@ -11,7 +11,7 @@ use fmgpu::mocap::{
 };
 use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions};
 use fmgpu::motion::fingers::finger_rotations;
-use fmgpu::synth::{assemble, working_layout, write_fingers, HandFingers, Piece, SynthOptions};
+use fmgpu::synth::{assemble, write_fingers, HandFingers, Piece, SynthOptions};
 use glam::Quat;
 use std::path::{Path, PathBuf};
 
@@ -61,7 +61,7 @@ fn a_stripped_free_form_take_gets_fingers_nearer_the_truth_than_the_mean_pose() 
             retrieved: &e.retrieved,
         })
         .collect();
-    let layout = working_layout(&lib, side).expect("layout");
+    let layout = lib.working_layout(side).expect("layout");
     let frames = input.motion.num_frames;
     let a = assemble(
         &lib,

@@ -6,6 +6,7 @@ use fmgpu::estimate::candidates::PassiveContext;
 use fmgpu::estimate::model::{ModelOptions, PhaseChoice, ScorerChoice};
 use fmgpu::library::build::LabelSource;
 use fmgpu::mocap::hand::HandSide;
+use fmgpu::synth::{SynthOptions, TimeMap, Transitions};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
@@ -150,4 +151,61 @@ fn parse_passive_context(s: &str) -> Result<PassiveContext, String> {
 fn parse_scorer(s: &str) -> Result<ScorerChoice, String> {
     ScorerChoice::parse(s)
         .ok_or_else(|| format!("unknown scorer {s:?}: auto, printed, gaussian, pooled or knn"))
+}
+
+/// How the estimated segments' finger motion is put together, shared by `synth` and `eval`.
+#[derive(Args, Debug, Clone)]
+pub struct SynthArgs {
+    /// Transitions between consecutive segments: local (each hand part switches at its own
+    /// best frame, the paper's §5), global (the whole hand at once, Kovar et al.), none (a
+    /// cut).
+    #[arg(long, value_enum, default_value = "local")]
+    pub transitions: TransitionsArg,
+    /// How a retrieved segment is laid onto the input's frames: dtw (along the warping
+    /// path) or uniform (evenly stretched).
+    #[arg(long, value_enum, default_value = "dtw")]
+    pub time_map: TimeMapArg,
+    /// Length of each transition blend, in seconds.
+    #[arg(long, default_value_t = SynthOptions::default().blend_s, value_name = "SECONDS")]
+    pub blend_s: f32,
+    /// How far around a segment boundary the switch frame is searched, in seconds.
+    #[arg(long, default_value_t = SynthOptions::default().search_s, value_name = "SECONDS")]
+    pub search_s: f32,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum TransitionsArg {
+    Local,
+    Global,
+    None,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum TimeMapArg {
+    Dtw,
+    Uniform,
+}
+
+impl SynthArgs {
+    pub fn options(&self) -> anyhow::Result<SynthOptions> {
+        for (name, v) in [("--blend-s", self.blend_s), ("--search-s", self.search_s)] {
+            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
+                bail!("{name} {v}: expected seconds between 0 and 10");
+            }
+        }
+        Ok(SynthOptions {
+            transitions: match self.transitions {
+                TransitionsArg::Local => Transitions::Local,
+                TransitionsArg::Global => Transitions::Global,
+                TransitionsArg::None => Transitions::None,
+            },
+            time_map: match self.time_map {
+                TimeMapArg::Dtw => TimeMap::Dtw,
+                TimeMapArg::Uniform => TimeMap::Uniform,
+            },
+            blend_s: self.blend_s,
+            search_s: self.search_s,
+            ..SynthOptions::default()
+        })
+    }
 }

@@ -1,6 +1,6 @@
 //! `fmgpu eval`: leave-one-out cross-validation of the method and its baselines over a
 //! labelled set of captures.
-use super::common::{collect_inputs, progress_bar, HandArg, LabelArgs, MethodArgs};
+use super::common::{collect_inputs, progress_bar, HandArg, LabelArgs, MethodArgs, SynthArgs};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
@@ -49,6 +49,8 @@ pub struct EvalArgs {
     hand: HandArg,
     #[command(flatten)]
     method_args: MethodArgs,
+    #[command(flatten)]
+    synth_args: SynthArgs,
     /// Skip the finger-pose oracle (it warps every pair of segments).
     #[arg(long)]
     no_oracle: bool,
@@ -98,6 +100,7 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
         },
         block_s: args.block_s,
         guard_s: args.guard_s,
+        synth: args.synth_args.options()?,
         sides: args.hand.sides(),
         oracle: !args.no_oracle,
         details: args.details,
@@ -256,6 +259,26 @@ fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f
             .map(|(s, n)| format!("{s} ×{n}"))
             .collect();
         println!("  auto scorer chose: {}", choices.join(", "));
+    }
+    if !r.transitions.is_empty() {
+        println!(
+            "\n  transitions of mousas/{} (mean Eq. 12 cost, rad²; local: each hand part at its own frame):",
+            options.estimate.model.scorer.name()
+        );
+        println!(
+            "    {:<18} {:>6} {:>10} {:>10} {:>8}",
+            "phases", "count", "global", "local", "change"
+        );
+        for c in &r.transitions {
+            println!(
+                "    {:<18} {:>6} {:>10.2e} {:>10.2e} {:>7.1}%",
+                c.phases,
+                c.count,
+                c.global_cost,
+                c.local_cost,
+                100.0 * (c.local_cost - c.global_cost) / c.global_cost.max(1e-12)
+            );
+        }
     }
     for (side, w) in &r.joerg_weights {
         println!(

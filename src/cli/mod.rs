@@ -11,6 +11,8 @@ mod index;
 mod info;
 mod inspect;
 mod segment;
+mod strip_fingers;
+mod synth;
 
 use clap::{Parser, Subcommand};
 use fmgpu::backend::{AnyBackend, BackendChoice};
@@ -22,7 +24,7 @@ use std::process::ExitCode;
     name = "fmgpu",
     version,
     about = "Finger motion estimation and synthesis from wrist motion",
-    after_help = "Examples:\n  fmgpu inspect take.bvh\n  fmgpu index datasets_mini/gestures --labels datasets_mini/labels.csv -o gestures.fmlib\n  fmgpu estimate take.bvh --library gestures.fmlib\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu info --json"
+    after_help = "Examples:\n  fmgpu inspect take.bvh\n  fmgpu index datasets_mini/gestures --labels datasets_mini/labels.csv -o gestures.fmlib\n  fmgpu estimate take.bvh --library gestures.fmlib\n  fmgpu synth body.bvh --library gestures.fmlib -o body_fingers.bvh\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu info --json"
 )]
 struct Cli {
     /// Compute backend: `auto` takes any GPU adapter (lavapipe included) and falls back to
@@ -50,6 +52,8 @@ enum Command {
     Segment(segment::SegmentArgs),
     Index(index::IndexArgs),
     Estimate(estimate::EstimateArgs),
+    Synth(synth::SynthCliArgs),
+    StripFingers(strip_fingers::StripFingersArgs),
     Eval(eval::EvalArgs),
     /// Generate a labelled gesture dataset (BVH + labels), deterministic for a seed.
     GenDataset(gen_dataset::GenDatasetArgs),
@@ -103,6 +107,8 @@ pub fn main() -> ExitCode {
         Command::Segment(args) => segment::run(&args),
         Command::Index(args) => index::run(&globals, &args),
         Command::Estimate(args) => estimate::run(&globals, &args),
+        Command::Synth(args) => synth::run(&globals, &args),
+        Command::StripFingers(args) => strip_fingers::run(&args),
         Command::Eval(args) => eval::run(&globals, &args),
         Command::GenDataset(args) => gen_dataset::run(args),
         Command::Info(args) => info::run(&globals, &args),

@@ -6,6 +6,7 @@ use crate::engine::{
     Backend, DtwOptions, FrameCost, Neighbor, ReferenceSet, Result as EngineResult, Trajectories,
 };
 use crate::library::{Library, LibraryError};
+use crate::motion::retarget::Retarget;
 use glam::{Quat, Vec3, Vec4};
 
 /// The trajectories retrieval compares. With `position_weight` 0 they are the wrist
@@ -285,9 +286,9 @@ pub fn align<B: Backend>(
 }
 
 /// The finger motion the aligned retrievals give the query, `frames × joints` local
-/// rotations in the layout of `target_layout` (a library layout index; joints the source
-/// hand lacks stay at identity). Each joint is the weighted, sign-aligned mean of the
-/// retrievals' rotations at the mapped frames.
+/// rotations in `target_layout` (a retrieval from another rig is retargeted to it). Each
+/// joint is the weighted, sign-aligned mean of the retrievals' rotations at the mapped
+/// frames.
 pub fn blended_fingers(
     library: &Library,
     aligned: &[AlignedRetrieval],
@@ -299,13 +300,18 @@ pub fn blended_fingers(
     for a in aligned {
         let seg = &library.segments[a.segment as usize];
         let layout = &library.layouts[seg.layout as usize];
-        let map = target_layout.correspondence(layout);
         let src = library.fingers(a.segment as usize)?;
         let src_joints = layout.joints.len();
+        let retarget = (layout != target_layout).then(|| Retarget::new(layout, target_layout));
+        let mut pose = vec![Quat::IDENTITY; joints];
         for (t, &f) in a.frames.iter().enumerate() {
-            for (j, m) in map.iter().enumerate() {
-                let Some(sj) = *m else { continue };
-                let q = Vec4::from(src[f * src_joints + sj]);
+            let frame = &src[f * src_joints..(f + 1) * src_joints];
+            match &retarget {
+                Some(r) => r.apply(frame, &mut pose),
+                None => pose.copy_from_slice(frame),
+            }
+            for (j, &q) in pose.iter().enumerate() {
+                let q = Vec4::from(q);
                 let slot = &mut acc[t * joints + j];
                 // Align signs with what is accumulated so far: q and −q are one rotation.
                 let q = if slot.dot(q) < 0.0 { -q } else { q };

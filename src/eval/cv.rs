@@ -14,7 +14,9 @@ use crate::estimate::retrieve::{align, blended_fingers, AlignedRetrieval};
 use crate::estimate::stats::{angle_between, FeatureRow};
 use crate::library::{Library, LibraryError, LibraryTake};
 use crate::mocap::hand::HandSide;
+use crate::motion::retarget::Retarget;
 use crate::motion::Phase;
+use crate::synth::{take_motion, SynthError, SynthOptions};
 use glam::{Quat, Vec4};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -67,6 +69,9 @@ pub struct EvalOptions {
     /// it (seconds).
     pub block_s: f32,
     pub guard_s: f32,
+    /// How a held-out take's motion is put together (as `fmgpu synth` does): its finger
+    /// motion is what is scored.
+    pub synth: SynthOptions,
 }
 
 impl Default for EvalOptions {
@@ -85,6 +90,7 @@ impl Default for EvalOptions {
             details: false,
             block_s: 8.0,
             guard_s: 1.0,
+            synth: SynthOptions::default(),
         }
     }
 }
@@ -99,8 +105,9 @@ pub struct MethodReport {
     /// Fraction of truly active, labelled segments whose reported gesture type was right
     /// (a segment estimated passive reports none and counts as wrong).
     pub type_accuracy: Option<f32>,
-    /// Mean geodesic angle (degrees) between the retrieved, time-aligned finger rotations
-    /// and the true ones, over all held-out segments and finger joints.
+    /// Mean geodesic angle (degrees) between the synthesised finger rotations of the
+    /// held-out takes (assembled as `fmgpu synth` does) and the true ones, over every
+    /// finger joint of every frame of the held-out segments.
     pub finger_error_deg: Option<f32>,
     /// The share of the gap between the mean-pose and the oracle errors this method closes:
     /// G = (mean-pose − method) / (mean-pose − oracle); 0 is no better than holding the
@@ -161,6 +168,9 @@ pub struct EvalReport {
     pub auto_choices: BTreeMap<String, usize>,
     /// The Jörg weights fitted on each whole hand (what `estimate` would use).
     pub joerg_weights: Vec<(HandSide, JoergWeights)>,
+    /// The default method's transitions in the held-out takes, per phase pair: the mean
+    /// Eq. 12 cost of a global and of a local (per-part) transition (paper §6.3).
+    pub transitions: Vec<TransitionCosts>,
     /// Gesture labels, and the default method's type confusion counts (row: truth; a
     /// segment estimated passive is not counted).
     pub labels: Vec<String>,
@@ -173,6 +183,16 @@ pub struct EvalReport {
     pub cross_set: Option<Vec<crate::eval::cross_set::CrossSetRow>>,
 }
 
+/// Mean Eq. 12 costs of the transitions of one phase pair.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct TransitionCosts {
+    /// "passive→active" and the like.
+    pub phases: String,
+    pub count: usize,
+    pub global_cost: f64,
+    pub local_cost: f64,
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
     #[error(transparent)]
@@ -181,6 +201,8 @@ pub enum EvalError {
     Engine(#[from] EngineError),
     #[error(transparent)]
     Library(#[from] LibraryError),
+    #[error(transparent)]
+    Synth(#[from] SynthError),
 }
 
 /// Told how a long evaluation goes: `(stage, done, total)`; called from any thread.
@@ -259,6 +281,23 @@ pub fn finger_error(predicted: &[Quat], truth: &[Quat]) -> (f64, usize) {
         .map(|(a, b)| angle_between(*a, *b).to_degrees() as f64)
         .sum();
     (sum, n)
+}
+
+impl EvalReport {
+    /// The running transition costs of a phase pair, added when first seen.
+    fn transition_costs(&mut self, phases: String) -> &mut TransitionCosts {
+        let i = match self.transitions.iter().position(|c| c.phases == phases) {
+            Some(i) => i,
+            None => {
+                self.transitions.push(TransitionCosts {
+                    phases,
+                    ..Default::default()
+                });
+                self.transitions.len() - 1
+            }
+        };
+        &mut self.transitions[i]
+    }
 }
 
 /// The summed frame-to-frame turn (radians) of every joint of `frames × joints` rotations.
@@ -410,6 +449,11 @@ pub fn cross_validate_with_progress<B: Backend>(
         .map(|(name, t)| t.report(name, options.details))
         .collect();
     fill_gaps(&mut report.methods);
+    for c in &mut report.transitions {
+        c.global_cost /= c.count.max(1) as f64;
+        c.local_cost /= c.count.max(1) as f64;
+    }
+    report.transitions.sort_by(|a, b| a.phases.cmp(&b.phases));
     if options.details {
         report.segment_info = (0..library.len())
             .filter(|&i| options.sides.contains(&library.segments[i].side))
@@ -674,6 +718,24 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
         }
         for ((t, scored), take_estimates) in fold.takes.iter().zip(estimates) {
             let take = &self.takes[*t];
+            let wrist = &take.take.wrist;
+            let motion = take_motion(
+                self.library,
+                self.index.side(),
+                take_estimates,
+                wrist.positions.len(),
+                wrist.fps,
+                &self.options.synth,
+            )?;
+            if variant.is_default {
+                for tr in &motion.transitions {
+                    let c = report.transition_costs(tr.phase_pair());
+                    c.count += 1;
+                    c.global_cost += tr.global_cost as f64;
+                    c.local_cost += tr.local_cost as f64;
+                }
+            }
+            let joints = motion.layout.joints.len();
             for &p in scored {
                 let g = take.segments[p];
                 let e = &take_estimates[p];
@@ -692,12 +754,16 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                         }
                     }
                 }
-                if !e.retrieved.is_empty() {
-                    let layout = &self.library.layouts[truth.layout as usize];
-                    let predicted = blended_fingers(self.library, &e.retrieved, layout)?;
-                    let real = self.library.fingers(g as usize)?;
-                    tally.add_fingers(g, &predicted, &real, layout.joints.len());
+                // The synthesised motion over the segment's frames, in the truth's rig.
+                let seg = &take.take.segments[p];
+                let mut predicted =
+                    motion.rotations[seg.start * joints..(seg.end + 1) * joints].to_vec();
+                let layout = &self.library.layouts[truth.layout as usize];
+                if *layout != motion.layout {
+                    predicted = Retarget::new(&motion.layout, layout).apply_frames(&predicted);
                 }
+                let real = self.library.fingers(g as usize)?;
+                tally.add_fingers(g, &predicted, &real, layout.joints.len());
             }
         }
         Ok(())

@@ -399,6 +399,20 @@ impl Library {
         })
     }
 
+    /// The layout a hand is worked in (synthesis, per-frame estimation): the one most of
+    /// that side's segments use; other rigs' finger motion is retargeted to it.
+    pub fn working_layout(&self, side: HandSide) -> Option<&HandLayout> {
+        let mut counts = vec![0usize; self.layouts.len()];
+        for s in self.segments.iter().filter(|s| s.side == side) {
+            counts[s.layout as usize] += 1;
+        }
+        let (best, &n) = counts
+            .iter()
+            .enumerate()
+            .max_by_key(|&(i, &c)| (c, usize::MAX - i))?;
+        (n > 0).then(|| &self.layouts[best])
+    }
+
     /// The label name of a segment, if it has one.
     pub fn label_of(&self, segment: usize) -> Option<&str> {
         let l = self.segments.get(segment)?.label?;

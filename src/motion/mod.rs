@@ -2,6 +2,7 @@
 //! maxima, and the per-segment features (computed by an engine backend).
 pub mod analysis;
 pub mod fingers;
+pub mod retarget;
 pub mod segment;
 pub mod wrist;
 

@@ -2,12 +2,12 @@
 //! the input's timeline through the DTW frame map (or uniformly rescaled), blended over the
 //! retrievals, and continued past the segment's ends along its library take so that a
 //! transition window around a boundary has motion on both sides.
-use super::retarget::Retarget;
 use super::transition::slerp;
 use super::SynthError;
 use crate::estimate::retrieve::AlignedRetrieval;
 use crate::library::Library;
 use crate::motion::fingers::HandLayout;
+use crate::motion::retarget::Retarget;
 use crate::motion::Phase;
 use glam::{Quat, Vec4};
 use std::collections::HashMap;

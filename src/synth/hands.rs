@@ -139,7 +139,9 @@ pub fn add_hand(
     let arm = forearm_vector(skeleton, map);
     let library_arm = layout.forearm.map(Vec3::from).unwrap_or_else(|| {
         // Old layouts: forward along the knuckles, a typical forearm's length.
-        super::retarget::hand_frame(layout) * Vec3::X * (layout.hand_length() / HAND_PER_FOREARM)
+        crate::motion::retarget::hand_frame(layout)
+            * Vec3::X
+            * (layout.hand_length() / HAND_PER_FOREARM)
     });
     let (scale, turn) = match (arm.try_normalize(), library_arm.try_normalize()) {
         (Some(a), Some(l)) => (

@@ -8,7 +8,7 @@
 //! # use fmgpu::{dataset::*, mocap::*, library::*, motion::*, estimate::retrieve::AlignedRetrieval};
 //! # fn demo(library: &Library, input: &Bvh, side: HandSide, pieces: &[Piece]) -> Result<Bvh, Box<dyn std::error::Error>> {
 //! // `pieces`: per estimated segment its frames, phase and retrievals (from the Estimator).
-//! let layout = fmgpu::synth::working_layout(library, side).ok_or("no such hand in the library")?;
+//! let layout = library.working_layout(side).ok_or("no such hand in the library")?;
 //! let fps = input.motion.fps() as f32;
 //! let hand = assemble(library, pieces, input.motion.num_frames, fps, layout, &SynthOptions::default())?;
 //! for t in &hand.transitions {
@@ -22,17 +22,16 @@
 //! ```
 pub mod assemble;
 pub mod hands;
-pub mod retarget;
 pub mod transition;
 pub mod write;
 
+pub use crate::motion::retarget::Retarget;
 pub use assemble::{Piece, TimeMap, Track};
 pub use hands::{add_hand, finger_joint_name};
-pub use retarget::Retarget;
 pub use transition::{assemble, Assembly, SynthOptions, Transition, Transitions};
 pub use write::write_rotations;
 
-use crate::library::{Library, LibraryError};
+use crate::library::LibraryError;
 use crate::mocap::edit::EditError;
 use crate::mocap::hand::{HandMapError, HandSide, Hands};
 use crate::mocap::Bvh;
@@ -79,6 +78,8 @@ pub enum SynthError {
     NoFrameRate(f32),
     #[error("the input has no {0} hand (no wrist found for it)")]
     NoHand(HandSide),
+    #[error("the library has no {0}-hand segments")]
+    NoLibraryHand(HandSide),
     #[error(
         "{side} hand: the finger motion given is of a {layout} hand (fingers are not mirrored)"
     )]
@@ -101,18 +102,30 @@ pub enum SynthError {
     HandMap(#[from] HandMapError),
 }
 
-/// The layout of a library hand that synthesis works in: the one most of that side's
-/// segments use (other rigs' segments are retargeted to it).
-pub fn working_layout(library: &Library, side: HandSide) -> Option<&HandLayout> {
-    let mut counts = vec![0usize; library.layouts.len()];
-    for s in library.segments.iter().filter(|s| s.side == side) {
-        counts[s.layout as usize] += 1;
-    }
-    let (best, &n) = counts
+/// One hand's finger motion over a take of `frames` frames at `fps` from its segment
+/// estimates, in the library's working layout for that hand: the pieces assembled with the
+/// transitions `options` ask for. `synth` and `eval` both take a take's motion from here.
+pub fn take_motion(
+    library: &crate::library::Library,
+    side: HandSide,
+    estimates: &[crate::estimate::pipeline::SegmentEstimate],
+    frames: usize,
+    fps: f32,
+    options: &SynthOptions,
+) -> Result<Assembly, SynthError> {
+    let layout = library
+        .working_layout(side)
+        .ok_or(SynthError::NoLibraryHand(side))?;
+    let pieces: Vec<Piece> = estimates
         .iter()
-        .enumerate()
-        .max_by_key(|&(i, &c)| (c, usize::MAX - i))?;
-    (n > 0).then(|| &library.layouts[best])
+        .map(|e| Piece {
+            start: e.start,
+            end: e.end,
+            phase: e.phase,
+            retrieved: &e.retrieved,
+        })
+        .collect();
+    assemble(library, &pieces, frames, fps, layout, options)
 }
 
 /// Finger motion for one hand of an input: `frames × joints` local rotations in `layout`
