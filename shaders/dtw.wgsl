@@ -21,7 +21,7 @@
 
 override WG: u32 = 8u;               // lanes per workgroup = references per block
 override D: u32 = 4u;                // values per frame (≤ MAXD)
-override QUAT: bool = false;         // cost min(|a−b|², |a+b|²) instead of |a−b|²
+override QUAT: bool = false;         // cost min(|a−b|², |a+b|²) over the quaternion, + |a−b|² over the tail
 override BANDED: bool = false;       // Sakoe–Chiba band on
 override ROW_IN_SCRATCH: bool = false;
 override QUERY_IN_STORAGE: bool = false; // queries too long for `qdata` are read from `query_data`
@@ -97,17 +97,24 @@ fn cell(
 ) {
     var c = 0.0;
     if QUAT {
+        // The quaternion part up to sign, the tail (d ≥ QUAT_VALUES) plainly; one loop, so
+        // the loop steps are those of the plain cost.
         var sm = 0.0;
         var sp = 0.0;
+        var tail = 0.0;
         for (var d = 0u; d < D; d++) {
             let a = (*qf)[d];
             let b = (*rs)[k * MAXD + d];
             let e = a - b;
             let f = a + b;
-            sm = fma(e, e, sm);
-            sp = fma(f, f, sp);
+            if d < QUAT_VALUES {
+                sm = fma(e, e, sm);
+                sp = fma(f, f, sp);
+            } else {
+                tail = fma(e, e, tail);
+            }
         }
-        c = min(sm, sp);
+        c = min(sm, sp) + tail;
     } else {
         for (var d = 0u; d < D; d++) {
             let e = (*qf)[d] - (*rs)[k * MAXD + d];

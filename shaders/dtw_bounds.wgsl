@@ -57,20 +57,26 @@ fn tile_query(t: u32) -> u32 {
     return tiles[t * (TILE_HEADER + WG)];
 }
 
-// Frame cost, as in dtw.wgsl.
+// Frame cost, as in dtw.wgsl: with QUAT the first QUAT_VALUES values up to sign, the
+// tail plainly.
 fn frame_cost(q: QueryInfo, i: u32, blk: BlockInfo, lane: u32, j: u32) -> f32 {
     var sm = 0.0;
     var sp = 0.0;
+    var tail = 0.0;
     for (var d = 0u; d < D; d++) {
         let a = qv(q, i, d);
         let b = rv(blk, lane, j, d);
         let e = a - b;
         let f = a + b;
-        sm += e * e;
-        sp += f * f;
+        if QUAT && d >= QUAT_VALUES {
+            tail += e * e;
+        } else {
+            sm += e * e;
+            sp += f * f;
+        }
     }
     if QUAT {
-        return min(sm, sp);
+        return min(sm, sp) + tail;
     }
     return sm;
 }
@@ -123,16 +129,23 @@ fn lower_bound(q: QueryInfo, blk: BlockInfo, m: u32, lane: u32) -> f32 {
                 }
             }
         }
-        // Any b in the box: |a − b|² ≥ dist²(a, box) and |a + b|² ≥ dist²(−a, box).
+        // Any b in the box: |a − b|² ≥ dist²(a, box) and |a + b|² ≥ dist²(−a, box); with
+        // QUAT the sign is free for the quaternion part only, the tail is a plain box.
         var pos = 0.0;
         var neg = 0.0;
+        var tail = 0.0;
         for (var d = 0u; d < D; d++) {
             let x = qv(q, i, d);
-            pos += excess2(x, lo[d], hi[d]);
-            neg += excess2(-x, lo[d], hi[d]);
+            let ex = excess2(x, lo[d], hi[d]);
+            if QUAT && d >= QUAT_VALUES {
+                tail += ex;
+            } else {
+                pos += ex;
+                neg += excess2(-x, lo[d], hi[d]);
+            }
         }
         if QUAT {
-            keogh += min(pos, neg);
+            keogh += min(pos, neg) + tail;
         } else {
             keogh += pos;
         }

@@ -17,6 +17,7 @@ override D: u32 = 4u;
 override QUAT: bool = false;
 
 const NO_BAND: i32 = 0x3fffffff;
+const QUAT_VALUES: u32 = 4u;         // values the QUAT cost compares up to sign; twin: engine::QUATERNION_VALUES
 
 // Phases of a pair (the zeroed state buffer starts every pair in FILL at (0, 0)).
 const FILL: u32 = 0u;
@@ -67,19 +68,26 @@ struct PathState {
 @group(0) @binding(6) var<storage, read_write> paths: array<vec2<u32>>;
 @group(0) @binding(7) var<storage, read_write> states: array<PathState>;
 
+// Frame cost, as in dtw.wgsl: with QUAT the first QUAT_VALUES values up to sign, the
+// tail plainly.
 fn cell_cost(p: PathPair, i: u32, j: u32) -> f32 {
     var sm = 0.0;
     var sp = 0.0;
+    var tail = 0.0;
     for (var d = 0u; d < D; d++) {
         let a = query_data[p.q_base + (i * D + d) * p.q_stride];
         let b = ref_data[p.r_base + (j * D + d) * p.r_stride];
         let e = a - b;
         let f = a + b;
-        sm += e * e;
-        sp += f * f;
+        if QUAT && d >= QUAT_VALUES {
+            tail += e * e;
+        } else {
+            sm += e * e;
+            sp += f * f;
+        }
     }
     if QUAT {
-        return min(sm, sp);
+        return min(sm, sp) + tail;
     }
     return sm;
 }

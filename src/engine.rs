@@ -459,13 +459,19 @@ impl Trajectories {
     }
 }
 
+/// Values per frame that [`FrameCost::Quaternion`] compares up to sign (a unit quaternion).
+pub const QUATERNION_VALUES: usize = 4;
+
 /// The per-frame cost DTW accumulates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize)]
 pub enum FrameCost {
     /// Σ_d (a_d − b_d)².
     #[default]
     SquaredEuclidean,
-    /// min(|a − b|², |a + b|²): q and −q are one rotation (dim should be 4).
+    /// The first [`QUATERNION_VALUES`] values are a unit quaternion compared up to sign (q
+    /// and −q are one rotation), the rest plainly: min(|a_q − b_q|², |a_q + b_q|²) +
+    /// |a_t − b_t|², where `_q` is the first four values and `_t` the tail (empty for
+    /// orientation-only frames; e.g. a scaled wrist position).
     Quaternion,
 }
 
@@ -474,20 +480,24 @@ impl FrameCost {
     /// fixed-width copy of the same sums for speed (`cpu::dtw::frame_cost`); this one
     /// serves the warping paths and the lower bounds.
     pub fn between(self, a: &[f32], b: &[f32]) -> f32 {
-        match self {
-            FrameCost::SquaredEuclidean => a.iter().zip(b).fold(0.0f32, |s, (x, y)| {
+        let squared = |a: &[f32], b: &[f32]| {
+            a.iter().zip(b).fold(0.0f32, |s, (x, y)| {
                 let e = x - y;
                 s + e * e
-            }),
+            })
+        };
+        match self {
+            FrameCost::SquaredEuclidean => squared(a, b),
             FrameCost::Quaternion => {
+                let q = QUATERNION_VALUES.min(a.len()).min(b.len());
                 let (mut sm, mut sp) = (0.0f32, 0.0f32);
-                for (x, y) in a.iter().zip(b) {
+                for (x, y) in a[..q].iter().zip(&b[..q]) {
                     let e = x - y;
                     let f = x + y;
                     sm += e * e;
                     sp += f * f;
                 }
-                sm.min(sp)
+                sm.min(sp) + squared(&a[q..], &b[q..])
             }
         }
     }

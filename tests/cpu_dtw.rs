@@ -10,27 +10,36 @@ use fmgpu::engine::{
 };
 use fmgpu::rng::Rng;
 
+/// One frame's cost in f64, from the definition: squared Euclidean, or for the quaternion
+/// cost the first four values compared up to sign plus the rest compared plainly.
+fn naive_cost(a: &[f32], b: &[f32], cost: FrameCost) -> f64 {
+    let sq = |a: &[f32], b: &[f32], sign: f64| -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (*x as f64 - sign * *y as f64).powi(2))
+            .sum()
+    };
+    match cost {
+        FrameCost::SquaredEuclidean => sq(a, b, 1.0),
+        FrameCost::Quaternion => {
+            let k = a.len().min(4);
+            let (aq, at) = a.split_at(k);
+            let (bq, bt) = b.split_at(k);
+            sq(aq, bq, 1.0).min(sq(aq, bq, -1.0)) + sq(at, bt, 1.0)
+        }
+    }
+}
+
 /// Textbook DTW in f64 over the full matrix, with the band rule written out directly.
 fn naive(q: &[f32], r: &[f32], dim: usize, opts: &DtwOptions) -> f64 {
     let n = q.len() / dim;
     let m = r.len() / dim;
     let cost = |i: usize, j: usize| -> f64 {
-        let a = &q[i * dim..(i + 1) * dim];
-        let b = &r[j * dim..(j + 1) * dim];
-        let minus: f64 = a
-            .iter()
-            .zip(b)
-            .map(|(x, y)| (*x as f64 - *y as f64).powi(2))
-            .sum();
-        let plus: f64 = a
-            .iter()
-            .zip(b)
-            .map(|(x, y)| (*x as f64 + *y as f64).powi(2))
-            .sum();
-        match opts.cost {
-            FrameCost::SquaredEuclidean => minus,
-            FrameCost::Quaternion => minus.min(plus),
-        }
+        naive_cost(
+            &q[i * dim..(i + 1) * dim],
+            &r[j * dim..(j + 1) * dim],
+            opts.cost,
+        )
     };
     let allowed = |i: usize, j: usize| match opts.band {
         None => true,
@@ -157,16 +166,103 @@ fn quaternion_cost_ignores_sign() {
 }
 
 #[test]
+fn quaternion_tail_cost_by_hand() {
+    // a = (q; p), b = (−q rotated a little; p + (0.1, 0, −0.2)): the quaternion part costs
+    // |a_q + b_q|² (the nearer sign), the tail |Δp|² plainly.
+    let a = [0.5f32, 0.5, 0.5, 0.5, 1.0, 2.0, 3.0];
+    let b = [-0.5f32, -0.5, -0.7, -0.1, 1.1, 2.0, 2.8];
+    // a_q + b_q = (0, 0, −0.2, 0.4): 0.04 + 0.16 = 0.2; a_q − b_q = (1, 1, 1.2, 0.6): 3.8.
+    // Tail: 0.01 + 0 + 0.04 = 0.05.
+    let c = FrameCost::Quaternion.between(&a, &b);
+    assert!((c - 0.25).abs() < 1e-6, "{c}");
+    // Squared Euclidean over all seven: 3.8 + 0.05.
+    let e = FrameCost::SquaredEuclidean.between(&a, &b);
+    assert!((e - 3.85).abs() < 1e-5, "{e}");
+    // Four values: the old quaternion cost exactly.
+    assert!((FrameCost::Quaternion.between(&a[..4], &b[..4]) - 0.2).abs() < 1e-6);
+}
+
+#[test]
+fn flipping_a_quaternion_part_changes_no_cost() {
+    // Frame by frame, DTW, lower bounds and paths: a frame's cost is the same, bit for bit,
+    // when the sign of its quaternion part flips (−x ± y = −(x ∓ y) exactly in floats);
+    // flipping the tail's sign is a different frame.
+    let cpu = CpuBackend::new();
+    let seed = 12;
+    let mut rng = Rng::new(seed);
+    let q = quat_tail_set(&mut rng, 3, 1..=40);
+    let r = quat_tail_set(&mut rng, 20, 1..=40);
+    let rq = flip_quaternion_parts(&r, &mut |_, _| rng.below(2) == 0);
+    let qq = flip_quaternion_parts(&q, &mut |_, _| rng.below(2) == 0);
+    for (a, b) in r.data().chunks(7).zip(rq.data().chunks(7)) {
+        let z = q.get(0);
+        assert_eq!(
+            FrameCost::Quaternion.between(&z[..7], a).to_bits(),
+            FrameCost::Quaternion.between(&z[..7], b).to_bits(),
+            "seed {seed}"
+        );
+    }
+    let mut tail_flipped = r.get(0).to_vec();
+    tail_flipped[4] = -tail_flipped[4] + 0.5;
+    assert_ne!(
+        FrameCost::Quaternion.between(&r.get(0)[..7], &tail_flipped[..7]),
+        0.0,
+        "the tail is compared plainly"
+    );
+    let (refs, flipped) = (cpu.upload(&r).unwrap(), cpu.upload(&rq).unwrap());
+    for opts in [
+        DtwOptions::new().cost(FrameCost::Quaternion),
+        DtwOptions::new().cost(FrameCost::Quaternion).band(3),
+    ] {
+        let d = cpu.dtw(&q, &refs, Pairs::Matrix, &opts).unwrap();
+        let df = cpu.dtw(&qq, &flipped, Pairs::Matrix, &opts).unwrap();
+        assert_eq!(d, df, "seed {seed} {opts:?}: DTW changed with the signs");
+        // The bounds see sign-aligned envelopes of either set: valid for both.
+        let lb = cpu.lower_bounds(&qq, &flipped, &opts).unwrap();
+        for (k, (l, x)) in lb.iter().zip(&d).enumerate() {
+            assert!(*l <= *x * (1.0 + 1e-5), "seed {seed} pair {k}: {l} > {x}");
+        }
+        let pairs: Vec<(u32, u32)> = (0..3).flat_map(|a| (0..20).map(move |b| (a, b))).collect();
+        let p = cpu.warping_paths(&q, &refs, &pairs, &opts).unwrap();
+        let pf = cpu.warping_paths(&qq, &flipped, &pairs, &opts).unwrap();
+        assert_eq!(p, pf, "seed {seed} {opts:?}: paths changed with the signs");
+    }
+    // Under the plain cost, the same flips do change the distances.
+    let e = cpu
+        .dtw(&q, &refs, Pairs::Matrix, &DtwOptions::new())
+        .unwrap();
+    let ef = cpu
+        .dtw(&qq, &flipped, Pairs::Matrix, &DtwOptions::new())
+        .unwrap();
+    assert_ne!(e, ef);
+}
+
+#[test]
 fn matches_naive_reference() {
     let cpu = CpuBackend::new();
-    for seed in 0..40u64 {
+    for seed in 0..52u64 {
         let mut rng = Rng::new(seed);
-        let dim = [1, 2, 3, 4, 5, 8, 13, 16][rng.below(8)];
-        let q = walk_set(&mut rng, 3, dim, 1..=30);
-        let r = walk_set(&mut rng, 5, dim, 1..=30);
+        // Seeds 40 on: quaternion + position frames (dim 7) under the quaternion cost.
+        let tail = seed >= 40;
+        let dim = if tail {
+            7
+        } else {
+            [1, 2, 3, 4, 5, 8, 13, 16][rng.below(8)]
+        };
+        let (q, r) = if tail {
+            (
+                quat_tail_set(&mut rng, 3, 1..=30),
+                quat_tail_set(&mut rng, 5, 1..=30),
+            )
+        } else {
+            (
+                walk_set(&mut rng, 3, dim, 1..=30),
+                walk_set(&mut rng, 5, dim, 1..=30),
+            )
+        };
         let refs = cpu.upload(&r).unwrap();
         let band = [None, Some(0), Some(2), Some(7)][rng.below(4)];
-        let cost = if rng.below(2) == 0 {
+        let cost = if !tail && rng.below(2) == 0 {
             FrameCost::SquaredEuclidean
         } else {
             FrameCost::Quaternion
@@ -277,10 +373,20 @@ fn bounded_dtw_is_exact_at_or_below_the_threshold() {
 #[test]
 fn lower_bounds_never_exceed_dtw() {
     let cpu = CpuBackend::new();
-    for seed in 0..12u64 {
+    for seed in 0..16u64 {
         let mut rng = Rng::new(100 + seed);
-        let q = quat_set(&mut rng, 4, 1..=60);
-        let r = quat_set(&mut rng, 40, 1..=60);
+        // Every fourth seed: quaternion + position frames (dim 7).
+        let (q, r) = if seed % 4 == 3 {
+            (
+                quat_tail_set(&mut rng, 4, 1..=60),
+                quat_tail_set(&mut rng, 40, 1..=60),
+            )
+        } else {
+            (
+                quat_set(&mut rng, 4, 1..=60),
+                quat_set(&mut rng, 40, 1..=60),
+            )
+        };
         let refs = cpu.upload(&r).unwrap();
         for opts in [
             DtwOptions::new().cost(FrameCost::Quaternion),
@@ -309,10 +415,20 @@ fn lower_bounds_never_exceed_dtw() {
 #[test]
 fn top_k_equals_exhaustive_ranking() {
     let cpu = CpuBackend::new();
-    for seed in 0..6u64 {
+    for seed in 0..8u64 {
         let mut rng = Rng::new(300 + seed);
-        let q = quat_set(&mut rng, 3, 20..=40);
-        let mut r = quat_set(&mut rng, 120, 15..=45);
+        // Seeds 6 and 7: quaternion + position frames (dim 7).
+        let (q, mut r) = if seed >= 6 {
+            (
+                quat_tail_set(&mut rng, 3, 20..=40),
+                quat_tail_set(&mut rng, 120, 15..=45),
+            )
+        } else {
+            (
+                quat_set(&mut rng, 3, 20..=40),
+                quat_set(&mut rng, 120, 15..=45),
+            )
+        };
         // Duplicates make exact ties, which must be broken by index like the exhaustive sort.
         let dup = r.get(7).to_vec();
         r.push(&dup).unwrap();
@@ -351,13 +467,26 @@ fn top_k_equals_exhaustive_ranking() {
 fn warping_paths_are_valid_and_cost_the_distance() {
     let cpu = CpuBackend::new();
     let mut rng = Rng::new(77);
-    let q = quat_set(&mut rng, 3, 1..=30);
-    let r = quat_set(&mut rng, 4, 1..=30);
-    let refs = cpu.upload(&r).unwrap();
-    for opts in [
-        DtwOptions::new().cost(FrameCost::Quaternion),
-        DtwOptions::new().band(2),
-    ] {
+    let cases = [
+        (
+            quat_set(&mut rng, 3, 1..=30),
+            quat_set(&mut rng, 4, 1..=30),
+            DtwOptions::new().cost(FrameCost::Quaternion),
+        ),
+        (
+            quat_set(&mut rng, 3, 1..=30),
+            quat_set(&mut rng, 4, 1..=30),
+            DtwOptions::new().band(2),
+        ),
+        (
+            quat_tail_set(&mut rng, 3, 1..=30),
+            quat_tail_set(&mut rng, 4, 1..=30),
+            DtwOptions::new().cost(FrameCost::Quaternion).band(5),
+        ),
+    ];
+    for (q, r, opts) in cases {
+        let refs = cpu.upload(&r).unwrap();
+        let dim = q.dim();
         let pairs: Vec<(u32, u32)> = (0..3).flat_map(|a| (0..4).map(move |b| (a, b))).collect();
         let paths = cpu.warping_paths(&q, &refs, &pairs, &opts).unwrap();
         let d = cpu.dtw(&q, &refs, Pairs::List(&pairs), &opts).unwrap();
@@ -384,9 +513,9 @@ fn warping_paths_are_valid_and_cost_the_distance() {
                         "cell ({i},{j}) outside band {w}"
                     );
                 }
-                let qa = &q.get(a as usize)[i as usize * 4..i as usize * 4 + 4];
-                let rb = &r.get(b as usize)[j as usize * 4..j as usize * 4 + 4];
-                sum += opts.cost.between(qa, rb) as f64;
+                let qa = &q.get(a as usize)[i as usize * dim..(i as usize + 1) * dim];
+                let rb = &r.get(b as usize)[j as usize * dim..(j as usize + 1) * dim];
+                sum += naive_cost(qa, rb, opts.cost);
             }
             assert!(
                 (sum as f32 - dist).abs() <= 1e-5 * dist + 1e-6,

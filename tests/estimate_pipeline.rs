@@ -406,9 +406,17 @@ fn cross_validation_reports_every_stage_as_it_goes() {
 /// The one-path property: cross-validation estimates a held-out file with the estimator
 /// fitted on the library minus that file, so its answers are exactly those of `estimate`
 /// run on the file against a library built without it (compared by source and frames,
-/// since library indices differ; distances to the bit).
+/// since library indices differ; distances to the bit). Also with a position weight,
+/// whose frames (quaternion + position) must not depend on which segments are in the
+/// library.
 #[test]
 fn cross_validation_answers_as_estimate_does_for_a_held_out_file() {
+    for position_weight in [0.0, 1.0] {
+        held_out_file_case(position_weight);
+    }
+}
+
+fn held_out_file_case(position_weight: f32) {
     use fmgpu::estimate::model::ScorerChoice;
     use fmgpu::library::build::analyse_file;
     let backend = CpuBackend::new();
@@ -419,6 +427,10 @@ fn cross_validation_answers_as_estimate_does_for_a_held_out_file() {
         &EvalOptions {
             cv: CvMode::File,
             sides: vec![HandSide::Right],
+            estimate: EstimateOptions {
+                position_weight,
+                ..EstimateOptions::default()
+            },
             scorers: vec![ScorerChoice::Auto],
             oracle: false,
             details: true,
@@ -462,6 +474,7 @@ fn cross_validation_answers_as_estimate_does_for_a_held_out_file() {
         ] {
             let options = EstimateOptions {
                 method,
+                position_weight,
                 ..EstimateOptions::default()
             };
             let estimator =
@@ -475,7 +488,10 @@ fn cross_validation_answers_as_estimate_does_for_a_held_out_file() {
                 .outcomes;
             assert_eq!(estimates.len(), held_segments.len(), "{held} {row}");
             for (e, &g) in estimates.iter().zip(&held_segments) {
-                let at = format!("{held} {row} frames {}..={}", e.start, e.end);
+                let at = format!(
+                    "{held} {row} weight {position_weight} frames {}..={}",
+                    e.start, e.end
+                );
                 let o = outcomes.iter().find(|o| o.segment == g).expect("outcome");
                 assert_eq!(o.estimated_phase, Some(e.phase), "{at}");
                 let name = |l: &Library, x: Option<u32>| x.map(|x| l.labels[x as usize].clone());

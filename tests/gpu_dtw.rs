@@ -98,6 +98,36 @@ fn ragged_quaternion_sets_match_cpu() {
 }
 
 #[test]
+fn quaternion_with_position_tail_matches_cpu() {
+    // Dim 7: the quaternion part compared up to sign, the position tail plainly; flipping
+    // quaternion signs frame by frame changes no distance.
+    let Some(gpu) = test_backend() else { return };
+    for seed in 20..24u64 {
+        let mut rng = Rng::new(seed);
+        let (nq, nr) = (1 + rng.below(5), 1 + rng.below(40));
+        let q = quat_tail_set(&mut rng, nq, 1..=70);
+        let r = quat_tail_set(&mut rng, nr, 1..=90);
+        for opts in [
+            DtwOptions::new().cost(FrameCost::Quaternion),
+            DtwOptions::new()
+                .cost(FrameCost::Quaternion)
+                .band(3)
+                .normalize(true),
+        ] {
+            check_all_modes(&gpu, seed, &q, &r, &opts);
+            let flipped = flip_quaternion_parts(&r, &mut |_, _| rng.below(2) == 0);
+            let a = gpu
+                .dtw(&q, &gpu.upload(&r).unwrap(), Pairs::Matrix, &opts)
+                .unwrap();
+            let b = gpu
+                .dtw(&q, &gpu.upload(&flipped).unwrap(), Pairs::Matrix, &opts)
+                .unwrap();
+            assert_all_close(seed, &format!("flipped {opts:?}"), &b, &a);
+        }
+    }
+}
+
+#[test]
 fn short_trajectories_and_other_dimensions_match_cpu() {
     let Some(gpu) = test_backend() else { return };
     for (seed, dim) in [(10u64, 1usize), (11, 3), (12, 7), (13, 16)] {
@@ -289,9 +319,14 @@ fn bounded_dtw_matches_cpu_where_it_must() {
 /// iterations per invocation (1000 × 1000 frames are 63 stripes of 1000 columns).
 const LONG_MIX: [usize; 7] = [1, 2, 255, 256, 1000, 1200, 2000];
 
-/// `LONG_MIX` and `short` trajectories of 3..=40 frames, shuffled: quaternions, or random
-/// walks of `dim` values.
+/// `LONG_MIX` and `short` trajectories of 3..=40 frames, shuffled: quaternions (`None`),
+/// quaternion + position frames (`Some(7)` under the quaternion cost, see `long_cases`),
+/// or random walks of `dim` values.
 fn long_mix(rng: &mut Rng, dim: Option<usize>, short: usize) -> Trajectories {
+    long_mix_of(rng, dim, short, false)
+}
+
+fn long_mix_of(rng: &mut Rng, dim: Option<usize>, short: usize, tail: bool) -> Trajectories {
     let mut lens: Vec<usize> = LONG_MIX.to_vec();
     lens.extend((0..short).map(|_| 3 + rng.below(38)));
     for i in (1..lens.len()).rev() {
@@ -301,6 +336,7 @@ fn long_mix(rng: &mut Rng, dim: Option<usize>, short: usize) -> Trajectories {
     for len in lens {
         match dim {
             None => t.push_quats(&synthetic::wrist_orientations(rng, len)),
+            Some(7) if tail => t.push(&quat_tail_frames(rng, len)),
             Some(d) => t.push(walk_set(rng, 1, d, len..=len).get(0)),
         }
         .unwrap_or_else(|e| panic!("{e}"));
@@ -308,10 +344,11 @@ fn long_mix(rng: &mut Rng, dim: Option<usize>, short: usize) -> Trajectories {
     t
 }
 
-/// Options for the long-pair tests: quaternion (banded and normalised too), and plain
+/// Options for the long-pair tests: quaternion (banded and normalised too), plain
 /// squared distances on 7 and 16 values per frame, where lavapipe did not unroll the old
-/// kernel's loop over a column's cells (it was wrong there from 241 × 241 frames on).
-fn long_cases() -> [(Option<usize>, DtwOptions); 4] {
+/// kernel's loop over a column's cells (it was wrong there from 241 × 241 frames on), and
+/// quaternion + position frames (7 values) under the quaternion cost.
+fn long_cases() -> [(Option<usize>, DtwOptions); 5] {
     [
         (None, DtwOptions::new().cost(FrameCost::Quaternion)),
         (
@@ -323,6 +360,10 @@ fn long_cases() -> [(Option<usize>, DtwOptions); 4] {
         ),
         (Some(7), DtwOptions::new()),
         (Some(16), DtwOptions::new().band(100)),
+        (
+            Some(7),
+            DtwOptions::new().cost(FrameCost::Quaternion).band(60),
+        ),
     ]
 }
 
@@ -334,8 +375,9 @@ fn long_pairs_mixed_with_short_ones_match_cpu() {
         let mut rng = Rng::new(seed);
         // Sorted by length, the 16 references fill two blocks of 8 (lavapipe's lanes), the
         // second one short ones and 255 ... 2000 frames together.
-        let q = long_mix(&mut rng, dim, 3);
-        let r = long_mix(&mut rng, dim, 9);
+        let tail = opts.cost == FrameCost::Quaternion;
+        let q = long_mix_of(&mut rng, dim, 3, tail);
+        let r = long_mix_of(&mut rng, dim, 9, tail);
         check_all_modes(&gpu, seed, &q, &r, &opts);
     }
     // lavapipe unrolls as the step costs assume: nothing needed the slow rerun.

@@ -69,6 +69,15 @@ fn paths_match_cpu() {
                 .normalize(true),
         );
         compare(&gpu, seed, &q, &r, &DtwOptions::new());
+        // Quaternion + position frames (dim 7) under the quaternion cost.
+        let q = quat_tail_set(&mut rng, 3, 1..=40);
+        let r = quat_tail_set(&mut rng, 13, 1..=45);
+        for opts in [
+            DtwOptions::new().cost(FrameCost::Quaternion),
+            DtwOptions::new().cost(FrameCost::Quaternion).band(4),
+        ] {
+            compare(&gpu, seed, &q, &r, &opts);
+        }
     }
 }
 
@@ -103,14 +112,15 @@ fn chunked_paths_match_cpu() {
     );
 }
 
-/// Trajectories of exactly these lengths: wrist orientations (dim 4), or random walks.
-fn ragged(rng: &mut Rng, lens: &[usize], dim: usize) -> Trajectories {
+/// Trajectories of exactly these lengths: wrist orientations (dim 4), quaternion +
+/// position frames (dim 7 under the quaternion cost), or random walks.
+fn ragged(rng: &mut Rng, lens: &[usize], dim: usize, cost: FrameCost) -> Trajectories {
     let mut t = Trajectories::new(dim).unwrap();
     for &len in lens {
-        let one = if dim == 4 {
-            quat_set(rng, 1, len..=len)
-        } else {
-            walk_set(rng, 1, dim, len..=len)
+        let one = match (dim, cost) {
+            (4, _) => quat_set(rng, 1, len..=len),
+            (7, FrameCost::Quaternion) => quat_tail_set(rng, 1, len..=len),
+            _ => walk_set(rng, 1, dim, len..=len),
         };
         t.push(one.get(0)).unwrap();
     }
@@ -133,11 +143,16 @@ fn long_ragged_paths_match_cpu() {
                 .normalize(true),
         ),
         (32, 7, DtwOptions::new().band(40)),
+        (
+            33,
+            7,
+            DtwOptions::new().cost(FrameCost::Quaternion).band(40),
+        ),
     ] {
         let mut rng = Rng::new(seed);
         let mut lens = vec![1, 2, 255, 256, 333, 480, 714, 950, 1000, 1100];
         lens.extend((0..8).map(|_| 1 + rng.below(120)));
-        let set = ragged(&mut rng, &lens, dim);
+        let set = ragged(&mut rng, &lens, dim, opts.cost);
         // Every pair with a side of 250 frames or more (both ways round), and a spread of
         // the rest: 234 pairs in one call.
         let n = lens.len() as u32;

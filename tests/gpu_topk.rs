@@ -49,11 +49,20 @@ fn check_top_k(
     }
 }
 
-fn topk_case(gpu: &GpuBackend, seed: u64, nq: usize, nr: usize) {
+/// Top-k of `nq` queries against `nr` references (and a duplicate): wrist orientations, or
+/// with `tail` quaternion + position frames (dim 7).
+fn topk_case(gpu: &GpuBackend, seed: u64, nq: usize, nr: usize, tail: bool) {
     let cpu = CpuBackend::new();
     let mut rng = Rng::new(seed);
-    let q = quat_set(&mut rng, nq, 20..=64);
-    let mut r = quat_set(&mut rng, nr, 16..=70);
+    let set = |rng: &mut Rng, n, lens| {
+        if tail {
+            quat_tail_set(rng, n, lens)
+        } else {
+            quat_set(rng, n, lens)
+        }
+    };
+    let q = set(&mut rng, nq, 20..=64);
+    let mut r = set(&mut rng, nr, 16..=70);
     let dup = r.get(3).to_vec();
     r.push(&dup).unwrap();
     let (gr, cr) = (gpu.upload(&r).unwrap(), cpu.upload(&r).unwrap());
@@ -84,8 +93,9 @@ fn topk_case(gpu: &GpuBackend, seed: u64, nq: usize, nr: usize) {
 #[test]
 fn top_k_is_exact() {
     let Some(gpu) = test_backend() else { return };
-    topk_case(&gpu, 1, 3, 300);
-    topk_case(&gpu, 2, 1, 77);
+    topk_case(&gpu, 1, 3, 300, false);
+    topk_case(&gpu, 2, 1, 77, false);
+    topk_case(&gpu, 4, 2, 150, true);
 }
 
 /// Quaternion trajectories of the given lengths.
@@ -144,7 +154,7 @@ fn top_k_is_exact_when_chunked() {
     let Some(small) = test_gpu_limited(32 * 1024).map(GpuBackend::with_gpu) else {
         return;
     };
-    topk_case(&small, 3, 2, 400);
+    topk_case(&small, 3, 2, 400, false);
 }
 
 /// max(LB_Kim, LB_Keogh) of `q` against `r` written from its definition (see
@@ -152,12 +162,15 @@ fn top_k_is_exact_when_chunked() {
 /// envelopes. LB_Kim: the cost of the first cells plus that of the last cells. LB_Keogh:
 /// per query row, the cost to the min/max box of the reference frames in every
 /// ENVELOPE_BLOCK-frame block that the row's band window |i − j| ≤ max(w, |n − m|)
-/// touches (the whole reference without a band). For the quaternion cost, reference
-/// frames are first negated where that brings them closer to the previous (aligned) frame,
-/// and a row costs the nearer of q and −q to the box.
+/// touches (the whole reference without a band). For the quaternion cost, the quaternion
+/// part (the first four values) of each reference frame is first negated where that brings
+/// it closer to the previous (aligned) frame's, and a row costs the nearer of q and −q to
+/// the box's quaternion part plus the tail's plain distance to the box.
 fn reference_bound(q: &[f32], r: &[f32], dim: usize, opts: &DtwOptions) -> f64 {
     let (n, m) = (q.len() / dim, r.len() / dim);
     let quat = opts.cost == FrameCost::Quaternion;
+    // Values compared up to sign.
+    let nq = if quat { dim.min(4) } else { 0 };
     let frame = |x: &[f32], i: usize| -> Vec<f64> {
         x[i * dim..(i + 1) * dim]
             .iter()
@@ -165,25 +178,20 @@ fn reference_bound(q: &[f32], r: &[f32], dim: usize, opts: &DtwOptions) -> f64 {
             .collect()
     };
     let cost = |a: &[f64], b: &[f64]| {
-        let minus: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
-        let plus: f64 = a.iter().zip(b).map(|(x, y)| (x + y) * (x + y)).sum();
-        if quat {
-            minus.min(plus)
-        } else {
-            minus
-        }
+        let sq = |s: f64, range: std::ops::Range<usize>| -> f64 {
+            range.map(|d| (a[d] - s * b[d]).powi(2)).sum()
+        };
+        sq(1.0, 0..nq).min(sq(-1.0, 0..nq)) + sq(1.0, nq..dim)
     };
     let mut kim = cost(&frame(q, 0), &frame(r, 0));
     if n > 1 || m > 1 {
         kim += cost(&frame(q, n - 1), &frame(r, m - 1));
     }
     let mut refs: Vec<Vec<f64>> = (0..m).map(|j| frame(r, j)).collect();
-    if quat {
-        for j in 1..m {
-            let dot: f64 = refs[j - 1].iter().zip(&refs[j]).map(|(a, b)| a * b).sum();
-            if dot < 0.0 {
-                refs[j].iter_mut().for_each(|v| *v = -*v);
-            }
+    for j in 1..m {
+        let dot: f64 = (0..nq).map(|d| refs[j - 1][d] * refs[j][d]).sum();
+        if dot < 0.0 {
+            refs[j][..nq].iter_mut().for_each(|v| *v = -*v);
         }
     }
     let boxed = |lo_f: usize, hi_f: usize| -> (Vec<f64>, Vec<f64>) {
@@ -205,13 +213,10 @@ fn reference_bound(q: &[f32], r: &[f32], dim: usize, opts: &DtwOptions) -> f64 {
     };
     let to_box = |a: &[f64], lo: &[f64], hi: &[f64]| -> f64 {
         let excess = |x: f64, l: f64, h: f64| (l - x).max(x - h).max(0.0).powi(2);
-        let pos: f64 = (0..dim).map(|d| excess(a[d], lo[d], hi[d])).sum();
-        let neg: f64 = (0..dim).map(|d| excess(-a[d], lo[d], hi[d])).sum();
-        if quat {
-            pos.min(neg)
-        } else {
-            pos
-        }
+        let pos: f64 = (0..nq).map(|d| excess(a[d], lo[d], hi[d])).sum();
+        let neg: f64 = (0..nq).map(|d| excess(-a[d], lo[d], hi[d])).sum();
+        let tail: f64 = (nq..dim).map(|d| excess(a[d], lo[d], hi[d])).sum();
+        pos.min(neg) + tail
     };
     let whole = boxed(0, m - 1);
     let eb = ENVELOPE_BLOCK;
@@ -274,10 +279,20 @@ fn check_bounds(
 fn lower_bounds_match_their_definition_and_bound_dtw() {
     let Some(gpu) = test_backend() else { return };
     let cpu = CpuBackend::new();
-    for seed in 0..3u64 {
+    for seed in 0..5u64 {
         let mut rng = Rng::new(50 + seed);
-        let q = quat_set(&mut rng, 3, 1..=60);
-        let r = quat_set(&mut rng, 45, 1..=60);
+        // Seeds 3 and 4: quaternion + position frames (dim 7).
+        let (q, r) = if seed >= 3 {
+            (
+                quat_tail_set(&mut rng, 3, 1..=60),
+                quat_tail_set(&mut rng, 45, 1..=60),
+            )
+        } else {
+            (
+                quat_set(&mut rng, 3, 1..=60),
+                quat_set(&mut rng, 45, 1..=60),
+            )
+        };
         let (gr, cr) = (gpu.upload(&r).unwrap(), cpu.upload(&r).unwrap());
         for opts in [
             DtwOptions::new().cost(FrameCost::Quaternion),

@@ -7,6 +7,7 @@
 // checked against naga's reflection of these structs by tests/shader_layout.rs.
 
 const MAXD: u32 = 16u;               // longest frame; twin: engine::MAX_DIM
+const QUAT_VALUES: u32 = 4u;         // values the QUAT cost compares up to sign; twin: engine::QUATERNION_VALUES
 const QCAP: u32 = 4096u;             // vec4s in `qdata` (64 KiB, the WebGPU minimum)
 const NO_BAND: i32 = 0x3fffffff;
 const NONE: u32 = 0xffffffffu;       // an idle lane of a packed tile

@@ -4,9 +4,10 @@
 //! formula, band mask and abandoning), so the compiler vectorises across the lanes.
 //! [`dtw_raw`] is the plain single-pair row sweep. Cell values do not depend on the order
 //! cells are visited, so both give the shader's numbers.
-use crate::engine::{DtwOptions, FrameCost, STRIPE};
+use crate::engine::{DtwOptions, FrameCost, QUATERNION_VALUES, STRIPE};
 
-/// The per-frame cost, written as in the shader: Σ (a−b)², or min(Σ (a−b)², Σ (a+b)²).
+/// The per-frame cost, written as in the shader: Σ (a−b)², or with `QUAT` min(Σ (a−b)²,
+/// Σ (a+b)²) over the quaternion's four values plus Σ (a−b)² over the rest.
 #[inline(always)]
 pub fn frame_cost<const D: usize, const QUAT: bool>(a: &[f32], b: &[f32]) -> f32 {
     let (Some(a), Some(b)) = (a.first_chunk::<D>(), b.first_chunk::<D>()) else {
@@ -15,13 +16,18 @@ pub fn frame_cost<const D: usize, const QUAT: bool>(a: &[f32], b: &[f32]) -> f32
     if QUAT {
         let mut sm = 0.0f32;
         let mut sp = 0.0f32;
+        let mut tail = 0.0f32;
         for d in 0..D {
             let e = a[d] - b[d];
             let f = a[d] + b[d];
-            sm += e * e;
-            sp += f * f;
+            if d < QUATERNION_VALUES {
+                sm += e * e;
+                sp += f * f;
+            } else {
+                tail += e * e;
+            }
         }
-        sm.min(sp)
+        sm.min(sp) + tail
     } else {
         let mut s = 0.0f32;
         for d in 0..D {
@@ -211,7 +217,8 @@ fn tile_kernel<const D: usize, const QUAT: bool, const BANDED: bool>(
                 if QUAT {
                     let mut sm = [0.0f32; LANES];
                     let mut sp = [0.0f32; LANES];
-                    for d in 0..D {
+                    let mut tail = [0.0f32; LANES];
+                    for d in 0..D.min(QUATERNION_VALUES) {
                         for l in 0..LANES {
                             let e = qf[d] - rs[k][d][l];
                             let f = qf[d] + rs[k][d][l];
@@ -219,8 +226,14 @@ fn tile_kernel<const D: usize, const QUAT: bool, const BANDED: bool>(
                             sp[l] += f * f;
                         }
                     }
+                    for d in QUATERNION_VALUES.min(D)..D {
+                        for l in 0..LANES {
+                            let e = qf[d] - rs[k][d][l];
+                            tail[l] += e * e;
+                        }
+                    }
                     for l in 0..LANES {
-                        c[l] = fmin(sm[l], sp[l]);
+                        c[l] = fmin(sm[l], sp[l]) + tail[l];
                     }
                 } else {
                     for d in 0..D {
@@ -334,7 +347,8 @@ macro_rules! by_dim {
 }
 
 /// Pads frames of `dim` values to `PAD` values with zeros (adds nothing to either cost,
-/// since 0 − 0 = 0 + 0 = 0), so odd dimensions reuse a compiled width.
+/// since 0 − 0 = 0 + 0 = 0, in the quaternion part or in the tail), so odd dimensions
+/// reuse a compiled width.
 fn padded(x: &[f32], dim: usize, pad: usize) -> Vec<f32> {
     let frames = x.len() / dim;
     let mut out = vec![0.0f32; frames * pad];

@@ -31,7 +31,8 @@ impl CpuBackend {
 }
 
 /// A reference set as the CPU backend keeps it: the values and each trajectory's
-/// envelopes for the lower bounds (plain, and sign-aligned for the quaternion cost).
+/// envelopes for the lower bounds (plain, and with sign-aligned quaternion parts for the
+/// quaternion cost).
 #[derive(Debug)]
 pub struct CpuRefs {
     set: Trajectories,

@@ -3,7 +3,7 @@
 //! `shaders/dtw_bounds.wgsl`), and the GPU backend's fallback for the pairs its kernel
 //! cannot finish under the driver's loop limit. Both backends build the envelopes with
 //! [`envelopes`] at upload, so both bound with the same boxes.
-use crate::engine::{DtwOptions, FrameCost, MAX_DIM};
+use crate::engine::{DtwOptions, FrameCost, MAX_DIM, QUATERNION_VALUES};
 
 /// Frames per envelope block: LB_Keogh's window box for a row is the union of the blocks
 /// the window touches, a slightly looser box than the exact window (still a valid bound)
@@ -14,9 +14,10 @@ pub const ENVELOPE_BLOCK: usize = 4;
 /// over all frames. Layout: `[(block * dim + d) * 2] = min`, `[.. + 1] = max`; the whole-
 /// trajectory box follows the last block.
 ///
-/// With `sign_continuous`, each frame is first negated where that makes it closer to the
-/// previous (already aligned) frame. The quaternion cost is blind to the sign of a frame,
-/// so bounds from these tighter boxes stay valid for it (and only for it).
+/// With `sign_continuous`, each frame's quaternion part (its first [`QUATERNION_VALUES`]
+/// values) is first negated where that makes it closer to the previous (already aligned)
+/// frame's. The quaternion cost is blind to that sign, so bounds from these tighter boxes
+/// stay valid for it (and only for it); the tail is boxed as it is.
 pub fn envelopes(frames: &[f32], dim: usize, sign_continuous: bool) -> Vec<f32> {
     let aligned;
     let frames = if sign_continuous {
@@ -48,13 +49,15 @@ pub fn envelopes(frames: &[f32], dim: usize, sign_continuous: bool) -> Vec<f32> 
     out
 }
 
-/// Frames negated where needed so consecutive frames have a non-negative dot product.
+/// Frames whose quaternion parts are negated where needed so that consecutive ones have
+/// a non-negative dot product (the tails are left alone).
 pub fn align_signs(frames: &[f32], dim: usize) -> Vec<f32> {
     let mut out = frames.to_vec();
+    let q = dim.min(QUATERNION_VALUES);
     for f in 1..frames.len() / dim {
         let (prev, cur) = out.split_at_mut(f * dim);
-        let prev = &prev[(f - 1) * dim..];
-        let cur = &mut cur[..dim];
+        let prev = &prev[(f - 1) * dim..(f - 1) * dim + q];
+        let cur = &mut cur[..q];
         let dot: f32 = prev.iter().zip(cur.iter()).map(|(a, b)| a * b).sum();
         if dot < 0.0 {
             cur.iter_mut().for_each(|v| *v = -*v);
@@ -64,13 +67,18 @@ pub fn align_signs(frames: &[f32], dim: usize) -> Vec<f32> {
 }
 
 /// A lower bound of one frame's cost against any frame inside the box: the squared
-/// distance from `a` to the box (0 inside it), and for quaternions the smaller of that and
-/// the distance from −a, since |a − b|² ≥ dist²(a, box) and |a + b|² ≥ dist²(−a, box).
+/// distance from `a` to the box (0 inside it); for the quaternion cost, over the
+/// quaternion part, the smaller of that and the distance from −a (since |a − b|² ≥
+/// dist²(a, box) and |a + b|² ≥ dist²(−a, box)), plus the tail's plain distance.
 fn row_bound(a: &[f32], lo: &[f32], hi: &[f32], cost: FrameCost) -> f32 {
     let quat = cost == FrameCost::Quaternion;
-    let (mut plus, mut minus) = (0.0f32, 0.0f32);
-    for ((&x, &l), &h) in a.iter().zip(lo).zip(hi) {
+    let (mut plus, mut minus, mut tail) = (0.0f32, 0.0f32, 0.0f32);
+    for (d, ((&x, &l), &h)) in a.iter().zip(lo).zip(hi).enumerate() {
         let e = (l - x).max(x - h).max(0.0);
+        if quat && d >= QUATERNION_VALUES {
+            tail += e * e;
+            continue;
+        }
         plus += e * e;
         if quat {
             let f = (l + x).max(-x - h).max(0.0);
@@ -78,7 +86,7 @@ fn row_bound(a: &[f32], lo: &[f32], hi: &[f32], cost: FrameCost) -> f32 {
         }
     }
     if quat {
-        plus.min(minus)
+        plus.min(minus) + tail
     } else {
         plus
     }

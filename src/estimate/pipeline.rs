@@ -191,7 +191,7 @@ impl<'a, B: Backend> HandIndex<'a, B> {
         if members.is_empty() {
             return Err(super::model::ModelError::NoSegments { side }.into());
         }
-        let space = RetrievalSpace::for_hand(library, &members, position_weight);
+        let space = RetrievalSpace::new(position_weight);
         Ok(HandIndex {
             backend,
             library,

@@ -11,44 +11,31 @@ use glam::{Quat, Vec3, Vec4};
 /// The trajectories retrieval compares. With `position_weight` 0 they are the wrist
 /// orientations alone under the quaternion frame cost (q and −q one rotation), as Eq. 10
 /// has it; otherwise each frame also carries the wrist position scaled so that the frame
-/// cost is |Δq|² + w·|Δp|², the quaternions sign-aligned to `reference` (the hand's mean
-/// orientation) first. Distances are normalised by the query length (Eq. 10's 1/N).
+/// cost is min(|Δq|², |Σq|²) + w·|Δp|² ([`FrameCost::Quaternion`] with a Euclidean tail):
+/// the sign of a quaternion never depends on which segments are in the library. Distances
+/// are normalised by the query length (Eq. 10's 1/N).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct RetrievalSpace {
     pub position_weight: f32,
-    #[serde(skip)]
-    pub reference: Quat,
 }
 
 impl RetrievalSpace {
     /// The paper's space: orientation only.
     pub const ORIENTATION: RetrievalSpace = RetrievalSpace {
         position_weight: 0.0,
-        reference: Quat::IDENTITY,
     };
 
-    /// The space for one hand of a library: the sign reference is the mean orientation of
-    /// that hand's segments.
-    pub fn for_hand(library: &Library, members: &[u32], position_weight: f32) -> Self {
-        let reference = crate::estimate::stats::mean_quat(
-            members
-                .iter()
-                .map(|&i| library.segments[i as usize].features.mean_orientation),
-        )
-        .unwrap_or(Quat::IDENTITY);
+    /// The space of `position_weight` (negative values count as 0).
+    pub fn new(position_weight: f32) -> Self {
         RetrievalSpace {
             position_weight: position_weight.max(0.0),
-            reference,
         }
     }
 
     pub fn dtw(&self) -> DtwOptions {
-        let cost = if self.position_weight > 0.0 {
-            FrameCost::SquaredEuclidean
-        } else {
-            FrameCost::Quaternion
-        };
-        DtwOptions::new().cost(cost).normalize(true)
+        DtwOptions::new()
+            .cost(FrameCost::Quaternion)
+            .normalize(true)
     }
 
     pub fn dim(&self) -> usize {
@@ -59,7 +46,8 @@ impl RetrievalSpace {
         }
     }
 
-    /// Appends one trajectory in this space to `set`.
+    /// Appends one trajectory in this space to `set`: the quaternions as they are (the
+    /// cost ignores their sign), then the positions scaled by √w.
     pub fn push(
         &self,
         set: &mut Trajectories,
@@ -70,12 +58,9 @@ impl RetrievalSpace {
             return set.push_quats(rotations);
         }
         let w = self.position_weight.sqrt();
-        let r = Vec4::from(self.reference);
         let mut frames = Vec::with_capacity(7 * rotations.len());
         for (q, p) in rotations.iter().zip(positions) {
-            let v = Vec4::from(*q);
-            let v = if v.dot(r) < 0.0 { -v } else { v };
-            frames.extend_from_slice(&v.to_array());
+            frames.extend_from_slice(&q.to_array());
             frames.extend_from_slice(&(*p * w).to_array());
         }
         set.push(&frames)
@@ -328,6 +313,30 @@ pub fn blended_fingers(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn position_frames_keep_their_quaternion_sign_and_cost_it_as_one_rotation() {
+        use crate::cpu::CpuBackend;
+        use crate::engine::Pairs;
+        // One frame each: q against −q (the same rotation, 90° from the identity, where a
+        // sign reference would be ambiguous), positions 0.5 apart in x, weight 4: the cost
+        // is 0 + 4 · 0.25 = 1.
+        let space = RetrievalSpace::new(4.0);
+        let q = Quat::from_rotation_y(std::f32::consts::PI);
+        let mut a = Trajectories::new(space.dim()).unwrap();
+        let mut b = Trajectories::new(space.dim()).unwrap();
+        space.push(&mut a, &[q], &[Vec3::ZERO]).unwrap();
+        space
+            .push(&mut b, &[-q], &[Vec3::new(0.5, 0.0, 0.0)])
+            .unwrap();
+        assert_eq!(&a.get(0)[..4], &q.to_array()[..], "pushed as given");
+        assert_eq!(&b.get(0)[..4], &(-q).to_array()[..], "pushed as given");
+        let cpu = CpuBackend::new();
+        let refs = cpu.upload(&b).unwrap();
+        let d = cpu.dtw(&a, &refs, Pairs::Matrix, &space.dtw()).unwrap();
+        assert!((d[0] - 1.0).abs() < 1e-6, "{d:?}");
+        assert_eq!(RetrievalSpace::new(-1.0), RetrievalSpace::ORIENTATION);
+    }
 
     #[test]
     fn frame_map_takes_the_middle_of_each_run() {

@@ -10,10 +10,10 @@ use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
 
 use crate::engine::bounds::envelopes;
-use crate::engine::MAX_DIM;
 use crate::engine::{
     DtwOptions, EngineError, FrameCost, ReferenceSet, Trajectories, ENVELOPE_BLOCK, STRIPE,
 };
+use crate::engine::{MAX_DIM, QUATERNION_VALUES};
 use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource, LOOP_BUDGET};
 use crate::gpu::layout::{const_twin, struct_twin, ConstTwin, StructTwin};
 
@@ -134,6 +134,7 @@ pub(crate) fn struct_twins(shader: ShaderSource) -> Vec<StructTwin> {
 pub(crate) fn shared_constant_twins(shader: ShaderSource) -> Vec<ConstTwin> {
     vec![
         const_twin!(shader, "MAXD", MAX_DIM),
+        const_twin!(shader, "QUAT_VALUES", QUATERNION_VALUES),
         const_twin!(shader, "QCAP", QUERY_BLOCK_FLOATS / 4),
         const_twin!(shader, "NONE", NONE),
         const_twin!(shader, "TILE_HEADER", TILE_HEADER),
@@ -179,7 +180,8 @@ pub struct GpuRefs {
     /// for the envelopes.
     pub(crate) host: Trajectories,
     /// Lower-bound envelopes per part, built and uploaded on the first bound query: plain
-    /// boxes (squared Euclidean) and boxes of sign-aligned frames (quaternion cost).
+    /// boxes (squared Euclidean) and boxes of frames whose quaternion parts are sign-aligned
+    /// (quaternion cost).
     pub(crate) envelopes: [Mutex<Option<Arc<Vec<wgpu::Buffer>>>>; 2],
     /// Owner check: the `Gpu` (by address) the buffers live on.
     pub(crate) owner: usize,

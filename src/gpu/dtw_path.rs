@@ -6,7 +6,9 @@ use std::collections::HashMap;
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::engine::{DtwOptions, EngineError, FrameCost, Trajectories, WarpPath};
+use crate::engine::{
+    DtwOptions, EngineError, FrameCost, Trajectories, WarpPath, QUATERNION_VALUES,
+};
 use crate::gpu::context::{Dispatch, Gpu, GpuError, ShaderSource, LOOP_BUDGET};
 use crate::gpu::dtw::{upload_queries, GpuRefs, QueryChunk};
 use crate::gpu::layout::{const_twin, struct_twin, ConstTwin, StructTwin};
@@ -103,7 +105,10 @@ pub(crate) fn struct_twins() -> Vec<StructTwin> {
 
 /// The twins of dtw_path.wgsl's constants.
 pub(crate) fn constant_twins() -> Vec<ConstTwin> {
-    vec![const_twin!(PATH_SHADER, "DONE", DONE)]
+    vec![
+        const_twin!(PATH_SHADER, "DONE", DONE),
+        const_twin!(PATH_SHADER, "QUAT_VALUES", QUATERNION_VALUES),
+    ]
 }
 
 /// What one pair needs in each of the chunk's buffers.

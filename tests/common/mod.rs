@@ -182,3 +182,55 @@ pub fn walk_set(
     }
     t
 }
+
+/// `n` trajectories of 7 values per frame, as retrieval with a position weight compares
+/// them: a wrist orientation (unit quaternion, its sign picked freely per frame, as
+/// capture systems do) then a smooth wrist position (a random walk, about ±1).
+pub fn quat_tail_set(
+    rng: &mut Rng,
+    n: usize,
+    lens: std::ops::RangeInclusive<usize>,
+) -> Trajectories {
+    let mut t = Trajectories::new(7).unwrap_or_else(|e| panic!("{e}"));
+    for _ in 0..n {
+        let len = lens.start() + rng.below(lens.end() - lens.start() + 1);
+        t.push(&quat_tail_frames(rng, len))
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+    t
+}
+
+/// The `len × 7` values of one [`quat_tail_set`] trajectory.
+pub fn quat_tail_frames(rng: &mut Rng, len: usize) -> Vec<f32> {
+    let quats = synthetic::wrist_orientations(rng, len);
+    let mut p: Vec<f32> = (0..3).map(|_| rng.range_f32(-0.5, 0.5)).collect();
+    let mut v = Vec::with_capacity(len * 7);
+    for q in quats {
+        for x in p.iter_mut() {
+            *x += 0.05 * rng.normal() as f32;
+        }
+        v.extend_from_slice(&q.to_array());
+        v.extend_from_slice(&p);
+    }
+    v
+}
+
+/// `set` with the sign of each frame's quaternion part (its first four values) flipped
+/// where `flip(trajectory, frame)` says so; the tail is left alone.
+pub fn flip_quaternion_parts(
+    set: &Trajectories,
+    flip: &mut dyn FnMut(usize, usize) -> bool,
+) -> Trajectories {
+    let dim = set.dim();
+    let mut t = Trajectories::new(dim).unwrap_or_else(|e| panic!("{e}"));
+    for i in 0..set.len() {
+        let mut v = set.get(i).to_vec();
+        for (f, frame) in v.chunks_exact_mut(dim).enumerate() {
+            if flip(i, f) {
+                frame[..4.min(dim)].iter_mut().for_each(|x| *x = -*x);
+            }
+        }
+        t.push(&v).unwrap_or_else(|e| panic!("{e}"));
+    }
+    t
+}
