@@ -390,6 +390,7 @@ pub fn cross_validate_with_progress<B: Backend>(
     };
     let variants = variants(options);
     let mut names: Vec<String> = variants.iter().map(|v| v.name.clone()).collect();
+    names.push("rest-pose".into());
     names.push("mean-pose".into());
     if options.oracle {
         names.push("oracle".into());
@@ -423,8 +424,7 @@ pub fn cross_validate_with_progress<B: Backend>(
                 progress,
             )?;
         }
-        let i_mean = variants.len();
-        side_eval.run_baselines(&mut tallies, i_mean, progress)?;
+        side_eval.run_baselines(&mut tallies, variants.len(), progress)?;
         let whole = EstimateOptions {
             method: Method::Joerg2012,
             ..options.estimate
@@ -812,14 +812,16 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             .collect()
     }
 
-    /// The mean-pose baseline (the fold's library average hand pose held still) and the
-    /// oracle (the fold's library segment nearest in finger pose, DTW-aligned).
+    /// The still baselines — the rig's rest pose (every finger rotation zero) and the
+    /// fold's library average hand pose — and the oracle (the fold's library segment
+    /// nearest in finger pose, DTW-aligned), at `tallies[first..first + 3]`.
     fn run_baselines(
         &self,
         tallies: &mut [Tally],
-        i_mean: usize,
+        first: usize,
         progress: Progress<'_>,
     ) -> Result<(), EvalError> {
+        let (i_rest, i_mean, i_oracle) = (first, first + 1, first + 2);
         let members = self.index.members();
         // Per layout, the sum of every frame's rotations (w ≥ 0 hemisphere), so that a
         // fold's mean is the total minus its held-out part.
@@ -867,6 +869,8 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                 .collect();
             let predicted: Vec<Quat> = (0..truth.len()).map(|x| pose[x % j]).collect();
             tallies[i_mean].add_fingers(g, &predicted, &truth, j);
+            let rest = vec![Quat::IDENTITY; truth.len()];
+            tallies[i_rest].add_fingers(g, &rest, &truth, j);
         }
         if !self.options.oracle {
             return Ok(());
@@ -913,7 +917,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                 }
             }
             if let Some((_, p)) = best {
-                tallies[i_mean + 1].add_fingers(g, &p, &truth, layout.joints.len());
+                tallies[i_oracle].add_fingers(g, &p, &truth, layout.joints.len());
             }
             progress(&stage, done + 1, scored.len());
         }
