@@ -25,8 +25,8 @@ use std::str::FromStr;
 
 use glam::{Quat, Vec3};
 
-use crate::cpu::{CpuBackend, CpuRefs};
-use crate::gpu::{GpuBackend, GpuError, GpuOptions, GpuRefs};
+use crate::cpu::{CpuBackend, CpuPointRefs, CpuRefs};
+use crate::gpu::{GpuBackend, GpuError, GpuOptions, GpuPointRefs, GpuRefs};
 
 /// Bad input, detected before any work is done.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -535,6 +535,186 @@ pub fn bound_margin(n: usize, m: usize) -> f32 {
     1.0 + 4.0 * (n + m) as f32 * f32::EPSILON
 }
 
+// ---------------------------------------------------------------------------------------
+// k nearest neighbours over feature vectors
+
+/// The largest point dimension the k-NN kernel is compiled for: a query lives in one
+/// invocation's private array of `MAX_POINT_DIM / 4` vec4s, and a reference tile of
+/// `TILE_VEC4S` vec4s in workgroup memory holds 24 such points (shaders/knn.wgsl). The
+/// feature windows the estimator builds have 24–96 values.
+pub const MAX_POINT_DIM: usize = 128;
+
+/// The most neighbours one k-NN query may ask for: each invocation keeps its k best in a
+/// private max-heap of `MAX_KNN_K` entries (registers or local memory), and the kernel's
+/// state holds k entries per query and slice. Neighbour averaging uses k ≈ 5–50.
+pub const MAX_KNN_K: usize = 64;
+
+/// `len` points of `dim` values each, row-major (1 ≤ dim ≤ [`MAX_POINT_DIM`]; every value
+/// finite).
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct Points {
+    dim: usize,
+    data: Vec<f32>,
+}
+
+impl Points {
+    /// An empty set of `dim`-dimensional points.
+    pub fn new(dim: usize) -> Result<Self> {
+        if dim == 0 || dim > MAX_POINT_DIM {
+            return Err(invalid(
+                "points",
+                format!("point dimension must be 1..={MAX_POINT_DIM}, got {dim}"),
+            ));
+        }
+        Ok(Points {
+            dim,
+            data: Vec::new(),
+        })
+    }
+
+    /// Appends one point of `dim` values.
+    pub fn push(&mut self, point: &[f32]) -> Result<()> {
+        if point.len() != self.dim {
+            return Err(invalid(
+                "points",
+                format!(
+                    "point {} has {} values, the set has {} per point",
+                    self.len(),
+                    point.len(),
+                    self.dim
+                ),
+            ));
+        }
+        check_finite_rows("points", point, self.dim, self.len())?;
+        self.data.extend_from_slice(point);
+        Ok(())
+    }
+
+    /// Takes `data.len() / dim` points stored row-major.
+    pub fn from_vec(dim: usize, data: Vec<f32>) -> Result<Self> {
+        let empty = Points::new(dim)?;
+        if !data.len().is_multiple_of(dim) {
+            return Err(invalid(
+                "points",
+                format!(
+                    "{} values is not a whole number of {dim}-dimensional points",
+                    data.len()
+                ),
+            ));
+        }
+        check_finite_rows("points", &data, dim, 0)?;
+        Ok(Points { data, ..empty })
+    }
+
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    pub fn len(&self) -> usize {
+        self.data.len() / self.dim.max(1)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    /// The `dim` values of point `i` (empty if out of range).
+    pub fn row(&self, i: usize) -> &[f32] {
+        self.data
+            .get(i * self.dim..(i + 1) * self.dim)
+            .unwrap_or(&[])
+    }
+
+    /// All values, point after point.
+    pub fn data(&self) -> &[f32] {
+        &self.data
+    }
+}
+
+/// Fails on the first non-finite value, naming its point (`first` is the index of the
+/// first row given) and position.
+fn check_finite_rows(what: &'static str, values: &[f32], dim: usize, first: usize) -> Result<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(at) => Err(invalid(
+            what,
+            format!(
+                "value {} of point {} is {} (values must be finite)",
+                at % dim,
+                first + at / dim,
+                values[at]
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// What a resident (uploaded) point set can say about itself.
+pub trait PointSet: Send + Sync {
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn dim(&self) -> usize;
+}
+
+/// Checks shared by both backends' k-NN entry points: matching dimensions, k in
+/// 1..=[`MAX_KNN_K`], and one excluded group per query.
+pub fn check_knn_inputs<R: PointSet + ?Sized>(
+    queries: &Points,
+    refs: &R,
+    k: usize,
+    exclude: Option<&[u32]>,
+) -> Result<()> {
+    if queries.dim() != refs.dim() {
+        return Err(InputError::DimensionMismatch {
+            query: queries.dim(),
+            reference: refs.dim(),
+        }
+        .into());
+    }
+    if k == 0 || k > MAX_KNN_K {
+        return Err(invalid(
+            "k nearest neighbours",
+            format!("k must be 1..={MAX_KNN_K}, got {k}"),
+        ));
+    }
+    if let Some(ex) = exclude {
+        if ex.len() != queries.len() {
+            return Err(invalid(
+                "k nearest neighbours",
+                format!(
+                    "{} excluded groups for {} queries (one per query)",
+                    ex.len(),
+                    queries.len()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Checks an upload: one group per point, and indices that fit the kernels' u32 (with
+/// `u32::MAX` kept for "no neighbour").
+pub fn check_point_upload(points: &Points, groups: &[u32]) -> Result<()> {
+    if groups.len() != points.len() {
+        return Err(invalid(
+            "reference points",
+            format!(
+                "{} groups for {} points (one per point)",
+                groups.len(),
+                points.len()
+            ),
+        ));
+    }
+    if points.len() >= u32::MAX as usize {
+        return Err(invalid(
+            "reference points",
+            format!("{} points; at most {} fit", points.len(), u32::MAX - 1),
+        ));
+    }
+    Ok(())
+}
+
 /// The compute engine. Every method has the same meaning on both backends; the GPU and CPU
 /// results agree to float rounding (see the tests).
 pub trait Backend: Send + Sync {
@@ -609,6 +789,28 @@ pub trait Backend: Send + Sync {
     ) -> Result<TopK> {
         top_k_by_rounds(self, queries, refs, k, opts)
     }
+
+    // k nearest neighbours over feature vectors
+
+    /// The backend's resident form of a point set.
+    type PointRefs: PointSet;
+
+    /// Uploads reference points once, with one group id per point (e.g. the take it came
+    /// from), to be reused by many [`Backend::knn`] calls.
+    fn upload_points(&self, points: &Points, groups: &[u32]) -> Result<Self::PointRefs>;
+
+    /// The `k` nearest references of every query under squared Euclidean distance
+    /// (`Neighbor::distance` is that squared distance), nearest first, ties by reference
+    /// index. With `exclude`, query `i` skips the references whose group equals
+    /// `exclude[i]` (cross-validation holds a take out without re-uploading). A query gets
+    /// fewer than `k` when fewer references qualify. 1 ≤ k ≤ [`MAX_KNN_K`].
+    fn knn(
+        &self,
+        queries: &Points,
+        refs: &Self::PointRefs,
+        k: usize,
+        exclude: Option<&[u32]>,
+    ) -> Result<Vec<Vec<Neighbor>>>;
 }
 
 /// Best-k list of one query, sorted by (reported distance, index) like the exhaustive
@@ -838,6 +1040,28 @@ impl ReferenceSet for AnyRefs {
     }
 }
 
+/// A point set resident on whichever backend uploaded it.
+pub enum AnyPointRefs {
+    Gpu(GpuPointRefs),
+    Cpu(CpuPointRefs),
+}
+
+impl PointSet for AnyPointRefs {
+    fn len(&self) -> usize {
+        match self {
+            AnyPointRefs::Gpu(r) => r.len(),
+            AnyPointRefs::Cpu(r) => r.len(),
+        }
+    }
+
+    fn dim(&self) -> usize {
+        match self {
+            AnyPointRefs::Gpu(r) => r.dim(),
+            AnyPointRefs::Cpu(r) => r.dim(),
+        }
+    }
+}
+
 impl AnyBackend {
     /// Opens the backend `choice` asks for. With `Auto` and no usable adapter this returns
     /// the CPU backend and, as the second value, the one-line reason to warn about.
@@ -953,6 +1177,30 @@ impl Backend for AnyBackend {
     ) -> Result<Vec<f32>> {
         with_refs!(self, refs, |b, r| b
             .dtw_bounded(queries, r, pairs, thresholds, opts))
+    }
+
+    type PointRefs = AnyPointRefs;
+
+    fn upload_points(&self, points: &Points, groups: &[u32]) -> Result<AnyPointRefs> {
+        match self {
+            AnyBackend::Gpu(b) => b.upload_points(points, groups).map(AnyPointRefs::Gpu),
+            AnyBackend::Cpu(b) => b.upload_points(points, groups).map(AnyPointRefs::Cpu),
+        }
+    }
+
+    fn knn(
+        &self,
+        queries: &Points,
+        refs: &AnyPointRefs,
+        k: usize,
+        exclude: Option<&[u32]>,
+    ) -> Result<Vec<Vec<Neighbor>>> {
+        match (self, refs) {
+            (AnyBackend::Gpu(b), AnyPointRefs::Gpu(r)) => b.knn(queries, r, k, exclude),
+            (AnyBackend::Cpu(b), AnyPointRefs::Cpu(r)) => b.knn(queries, r, k, exclude),
+            (AnyBackend::Gpu(_), AnyPointRefs::Cpu(_)) => Err(mismatch("cpu", "gpu")),
+            (AnyBackend::Cpu(_), AnyPointRefs::Gpu(_)) => Err(mismatch("gpu", "cpu")),
+        }
     }
 }
 

@@ -43,6 +43,7 @@ fn every_shader_validates() {
         "dtw_bounds.wgsl",
         "dtw_path.wgsl",
         "features.wgsl",
+        "knn.wgsl",
     ] {
         assert!(
             names.iter().any(|n| n == want),

@@ -11,8 +11,8 @@ use serde::Serialize;
 
 use fmgpu::dataset::{generate_take, take_list, DatasetConfig, GestureType, TakeSpec};
 use fmgpu::engine::{
-    AnyBackend, Backend, ClassStats, DtwOptions, FeatureTable, Pairs, PruneStats, SegmentBatch,
-    SegmentFeatures, TopK, Trajectories, WarpPath,
+    AnyBackend, Backend, ClassStats, DtwOptions, FeatureTable, Neighbor, Pairs, Points, PruneStats,
+    SegmentBatch, SegmentFeatures, TopK, Trajectories, WarpPath,
 };
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method, SegmentEstimate};
 use fmgpu::library::build::{
@@ -844,6 +844,26 @@ impl<B: Backend> Backend for Timed<B> {
         times.top_k.add(&out.stats);
         drop(times);
         Ok(out)
+    }
+
+    type PointRefs = B::PointRefs;
+
+    fn upload_points(
+        &self,
+        points: &Points,
+        groups: &[u32],
+    ) -> fmgpu::engine::Result<B::PointRefs> {
+        self.time("upload_points", || self.inner.upload_points(points, groups))
+    }
+
+    fn knn(
+        &self,
+        queries: &Points,
+        refs: &B::PointRefs,
+        k: usize,
+        exclude: Option<&[u32]>,
+    ) -> fmgpu::engine::Result<Vec<Vec<Neighbor>>> {
+        self.time("knn", || self.inner.knn(queries, refs, k, exclude))
     }
 }
 

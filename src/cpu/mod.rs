@@ -6,6 +6,7 @@ pub mod dtw;
 pub mod dtw_bounds;
 pub mod dtw_path;
 pub mod features;
+pub mod knn;
 
 use std::borrow::Cow;
 use std::sync::OnceLock;
@@ -13,10 +14,12 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use crate::engine::{
-    check_dtw_inputs, check_pairs, Backend, ClassStats, DtwOptions, FeatureTable, FrameCost, Pairs,
-    ReferenceSet, Result, SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
+    check_dtw_inputs, check_knn_inputs, check_pairs, check_point_upload, Backend, ClassStats,
+    DtwOptions, FeatureTable, FrameCost, Neighbor, Pairs, Points, ReferenceSet, Result,
+    SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
 };
 use dtw::{dtw_tile, pad_frames, storage_width, TileScratch, LANES};
+pub use knn::CpuPointRefs;
 
 /// The CPU backend (stateless; rayon's global pool does the threading).
 #[derive(Clone, Copy, Debug, Default)]
@@ -330,6 +333,24 @@ impl Backend for CpuBackend {
         check_pairs(pairs, queries.len(), refs.len())?;
         check_thresholds(thresholds, queries.len())?;
         Ok(raw_pairs(queries, refs, pairs, Some(thresholds), opts))
+    }
+
+    type PointRefs = CpuPointRefs;
+
+    fn upload_points(&self, points: &Points, groups: &[u32]) -> Result<CpuPointRefs> {
+        check_point_upload(points, groups)?;
+        Ok(CpuPointRefs::new(points, groups))
+    }
+
+    fn knn(
+        &self,
+        queries: &Points,
+        refs: &CpuPointRefs,
+        k: usize,
+        exclude: Option<&[u32]>,
+    ) -> Result<Vec<Vec<Neighbor>>> {
+        check_knn_inputs(queries, refs, k, exclude)?;
+        Ok(knn::knn(queries, refs, k, exclude))
     }
 }
 

@@ -792,6 +792,35 @@ pub struct Dispatch<'a> {
     pub groups: (u32, u32),
 }
 
+/// One binding of a [`Gpu::run_steps`] dispatch: a whole buffer, or `size` bytes of one
+/// from `offset` (a multiple of `min_uniform_buffer_offset_alignment` for a uniform block).
+#[derive(Clone, Copy, Debug)]
+pub enum Bind<'a> {
+    Whole(&'a wgpu::Buffer),
+    Window {
+        buffer: &'a wgpu::Buffer,
+        offset: u64,
+        size: u64,
+    },
+}
+
+impl<'a> Bind<'a> {
+    fn resource(&self) -> wgpu::BindingResource<'a> {
+        match *self {
+            Bind::Whole(b) => b.as_entire_binding(),
+            Bind::Window {
+                buffer,
+                offset,
+                size,
+            } => wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer,
+                offset,
+                size: wgpu::BufferSize::new(size),
+            }),
+        }
+    }
+}
+
 /// Loop iterations a kernel may run per invocation and dispatch, over all its loops.
 /// lavapipe silently ends an invocation's loops after 65535 iterations in total (llvmpipe's
 /// `LP_MAX_TGSI_LOOP_ITERATIONS`, one counter shared by every loop of the shader and by the
@@ -844,6 +873,60 @@ impl Gpu {
         for _ in 0..times {
             pass.dispatch_workgroups(d.groups.0, d.groups.1, 1);
         }
+    }
+
+    /// Runs one dispatch of `pipeline` over `groups` per entry of `steps`, in order, each
+    /// with its own bindings (group 0, in binding order), in submits of at most
+    /// `DISPATCHES_PER_SUBMIT` dispatches each waited for, and reads `reads` back after
+    /// the last: for kernels that walk their input a window at a time.
+    pub fn run_steps(
+        &self,
+        context: &str,
+        pipeline: &wgpu::ComputePipeline,
+        groups: (u32, u32),
+        steps: &[Vec<Bind<'_>>],
+        reads: &[(&wgpu::Buffer, u64)],
+    ) -> Result<Vec<Vec<u8>>, GpuError> {
+        let layout = pipeline.get_bind_group_layout(0);
+        let batches: Vec<&[Vec<Bind<'_>>]> = steps.chunks(DISPATCHES_PER_SUBMIT as usize).collect();
+        for (b, batch) in batches.iter().enumerate() {
+            let encoder = self.scoped(context, || {
+                let binds: Vec<wgpu::BindGroup> = batch
+                    .iter()
+                    .map(|step| {
+                        let entries: Vec<wgpu::BindGroupEntry<'_>> = step
+                            .iter()
+                            .enumerate()
+                            .map(|(i, b)| wgpu::BindGroupEntry {
+                                binding: i as u32,
+                                resource: b.resource(),
+                            })
+                            .collect();
+                        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                            label: None,
+                            layout: &layout,
+                            entries: &entries,
+                        })
+                    })
+                    .collect();
+                let mut encoder = self.encoder(context);
+                if groups.0 > 0 && groups.1 > 0 {
+                    let mut pass =
+                        encoder.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
+                    pass.set_pipeline(pipeline);
+                    for bind in &binds {
+                        pass.set_bind_group(0, bind, &[]);
+                        pass.dispatch_workgroups(groups.0, groups.1, 1);
+                    }
+                }
+                encoder
+            })?;
+            if b + 1 == batches.len() {
+                return self.submit_and_read(context, encoder, reads);
+            }
+            self.submit_and_wait(context, encoder)?;
+        }
+        self.submit_and_read(context, self.encoder(context), reads)
     }
 
     /// Runs dispatch `d` `times` times (at least once), in submits of at most

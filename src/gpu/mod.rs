@@ -6,6 +6,7 @@ pub mod dtw;
 pub mod dtw_bounds;
 pub mod dtw_path;
 pub mod features;
+pub mod knn;
 
 use std::sync::Arc;
 
@@ -13,11 +14,13 @@ pub use context::{
     list_adapters, AdapterSummary, Gpu, GpuError, GpuOptions, KernelLimits, LimitOverrides,
 };
 pub use dtw::GpuRefs;
+pub use knn::{GpuPointRefs, KnnPlan};
 
 use crate::cpu::check_thresholds;
 use crate::engine::{
-    check_dtw_inputs, check_pairs, Backend, ClassStats, DtwOptions, EngineError, FeatureTable,
-    Pairs, ReferenceSet, Result, SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
+    check_dtw_inputs, check_knn_inputs, check_pairs, check_point_upload, Backend, ClassStats,
+    DtwOptions, EngineError, FeatureTable, Neighbor, Pairs, Points, ReferenceSet, Result,
+    SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
 };
 use dtw::TileKernel;
 
@@ -44,8 +47,18 @@ impl GpuBackend {
         &self.gpu
     }
 
+    /// How a [`Backend::knn`] call of `n_queries` queries against `refs` would be cut up.
+    pub fn knn_plan(&self, n_queries: usize, refs: &GpuPointRefs, k: usize) -> Result<KnnPlan> {
+        knn::plan(&self.gpu, n_queries, refs, k)
+    }
+
     fn check_owner(&self, refs: &GpuRefs) -> Result<()> {
-        if refs.owner != Arc::as_ptr(&self.gpu) as usize {
+        self.check_owner_of(refs.owner)
+    }
+
+    /// `owner` (the address of the `Gpu` a resident set was uploaded to) is this context.
+    fn check_owner_of(&self, owner: usize) -> Result<()> {
+        if owner != Arc::as_ptr(&self.gpu) as usize {
             return Err(EngineError::Input(crate::engine::InputError::Invalid {
                 what: "reference set",
                 detail: "was uploaded to a different GPU context".into(),
@@ -150,5 +163,24 @@ impl Backend for GpuBackend {
         check_pairs(pairs, queries.len(), refs.len())?;
         check_thresholds(thresholds, queries.len())?;
         dtw::pair_list(&self.gpu, queries, refs, pairs, Some(thresholds), opts)
+    }
+
+    type PointRefs = GpuPointRefs;
+
+    fn upload_points(&self, points: &Points, groups: &[u32]) -> Result<GpuPointRefs> {
+        check_point_upload(points, groups)?;
+        knn::upload(&self.gpu, points, groups)
+    }
+
+    fn knn(
+        &self,
+        queries: &Points,
+        refs: &GpuPointRefs,
+        k: usize,
+        exclude: Option<&[u32]>,
+    ) -> Result<Vec<Vec<Neighbor>>> {
+        self.check_owner_of(refs.owner)?;
+        check_knn_inputs(queries, refs, k, exclude)?;
+        knn::knn(&self.gpu, queries, refs, k, exclude)
     }
 }
