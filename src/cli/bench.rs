@@ -14,6 +14,7 @@ pub struct BenchArgs {
 #[derive(Subcommand)]
 enum BenchCommand {
     Dtw(super::bench_dtw::DtwBenchArgs),
+    Knn(super::bench_knn::KnnBenchArgs),
     Bvh(super::bench_bvh::BenchBvhArgs),
     Estimate(super::bench_estimate::EstimateBenchArgs),
 }
@@ -21,6 +22,7 @@ enum BenchCommand {
 pub fn run(globals: &Globals, args: BenchArgs) -> anyhow::Result<()> {
     match args.command {
         BenchCommand::Dtw(a) => super::bench_dtw::run(globals, &a),
+        BenchCommand::Knn(a) => super::bench_knn::run(globals, &a),
         BenchCommand::Bvh(a) => super::bench_bvh::run(&a),
         BenchCommand::Estimate(a) => super::bench_estimate::run(globals, &a),
     }

@@ -153,7 +153,7 @@ fn cells(q: &Trajectories, r: &Trajectories) -> u64 {
 /// CPU seconds this process has used (all threads, lavapipe's workers included), from
 /// /proc/self/stat; `None` where that does not exist. On a shared machine wall time
 /// suffers from other jobs, while cells per CPU-second mostly does not.
-fn process_cpu_seconds() -> Option<f64> {
+pub(super) fn process_cpu_seconds() -> Option<f64> {
     let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
     // Fields after the parenthesised command name; utime and stime are the 12th and 13th.
     let rest = stat.rsplit_once(')')?.1;
@@ -162,7 +162,7 @@ fn process_cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+pub(super) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }

@@ -531,6 +531,24 @@ mod tests {
         }
     }
 
+    /// A whole window at its worst (every reference sifted) fits the default budget for
+    /// every dimension and k, so a dispatch never needs more than one window and a raised
+    /// budget cannot take a dispatch past lavapipe's limit.
+    #[test]
+    fn a_window_at_its_worst_fits_the_default_budget() {
+        for d4 in 1..=32u32 {
+            for k in 1..=crate::engine::MAX_KNN_K as u32 {
+                let (fixed, per_sub) = step_costs(d4, k);
+                let subs = (WINDOW_VEC4S / d4).div_ceil(SUB) as u64;
+                let worst = fixed + subs * per_sub;
+                assert!(
+                    worst <= crate::gpu::context::LOOP_BUDGET as u64,
+                    "d4 {d4} k {k}: {worst} steps"
+                );
+            }
+        }
+    }
+
     #[test]
     fn step_costs_count_every_loop() {
         // 12 vec4s, k = 10 (sift: 3 + 1 steps).
