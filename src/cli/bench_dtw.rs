@@ -162,6 +162,18 @@ pub(super) fn process_cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
+/// The backends a benchmark runs: the one `choice` asks for, and with `auto` on a GPU
+/// also the CPU backend, the baseline in the same command.
+pub(super) fn bench_backends(choice: BackendChoice) -> anyhow::Result<Vec<AnyBackend>> {
+    let first = open_backend(choice)?;
+    let with_cpu = choice == BackendChoice::Auto && first.as_gpu().is_some();
+    let mut backends = vec![first];
+    if with_cpu {
+        backends.push(open_backend(BackendChoice::Cpu)?);
+    }
+    Ok(backends)
+}
+
 pub(super) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
@@ -235,18 +247,7 @@ pub fn run(globals: &Globals, args: &DtwBenchArgs) -> anyhow::Result<()> {
     let refs_b = subset(&refs_a, sizes.b_refs)?;
     let set_c = subset(&refs_a, sizes.c_set)?;
 
-    let mut backends: Vec<AnyBackend> = Vec::new();
-    match globals.backend {
-        BackendChoice::Auto => {
-            let b = open_backend(BackendChoice::Auto)?;
-            let is_gpu = b.as_gpu().is_some();
-            backends.push(b);
-            if is_gpu {
-                backends.push(open_backend(BackendChoice::Cpu)?);
-            }
-        }
-        c => backends.push(open_backend(c)?),
-    }
+    let backends = bench_backends(globals.backend)?;
     let adapter = backends
         .iter()
         .find_map(|b| b.as_gpu().map(|g| g.gpu().adapter().name.clone()));

@@ -9,10 +9,10 @@ use anyhow::Context;
 use clap::Args;
 use serde::Serialize;
 
-use fmgpu::engine::{AnyBackend, Backend, BackendChoice, Neighbor, Points};
+use fmgpu::engine::{Backend, Neighbor, Points};
 use fmgpu::rng::Rng;
 
-use super::bench_dtw::{median, process_cpu_seconds};
+use super::bench_dtw::{bench_backends, median, process_cpu_seconds};
 use super::{open_backend, Globals};
 
 #[derive(Args)]
@@ -178,18 +178,7 @@ pub fn run(globals: &Globals, args: &KnnBenchArgs) -> anyhow::Result<()> {
         let answer = b.knn(&queries, &b.upload_points(&refs, &groups)?, args.k, None)?;
         return dump(path, &queries, &refs, args.k, &answer);
     }
-    let mut backends: Vec<AnyBackend> = Vec::new();
-    match globals.backend {
-        BackendChoice::Auto => {
-            let b = open_backend(BackendChoice::Auto)?;
-            let is_gpu = b.as_gpu().is_some();
-            backends.push(b);
-            if is_gpu {
-                backends.push(open_backend(BackendChoice::Cpu)?);
-            }
-        }
-        c => backends.push(open_backend(c)?),
-    }
+    let backends = bench_backends(globals.backend)?;
     let adapter = backends
         .iter()
         .find_map(|b| b.as_gpu().map(|g| g.gpu().adapter().name.clone()));

@@ -711,6 +711,14 @@ impl Gpu {
             });
         }
         self.wait(context, Some(index))?;
+        // The context is shared: another thread's poll may be the one running these
+        // callbacks, and still be running them when this wait returns. Give it a moment,
+        // bounded by the poll timeout.
+        let since = std::time::Instant::now();
+        while lock(&results).iter().any(Option::is_none) && since.elapsed() < self.timeout {
+            let _ = self.device.poll(wgpu::PollType::Poll);
+            std::thread::sleep(Duration::from_micros(100));
+        }
         let done = lock(&results).clone();
         let mut out = Vec::with_capacity(staging.len());
         for ((st, bytes), res) in staging.iter().zip(done) {
@@ -953,6 +961,22 @@ impl Gpu {
             }
             self.submit_and_wait(context, encoder)?;
         }
+    }
+}
+
+/// The GPU context of the crate's own unit tests: `None` (after saying why) when
+/// `FMGPU_SKIP_GPU_TESTS=1` and no adapter exists; without that variable a missing
+/// adapter fails the test.
+#[cfg(test)]
+pub(crate) fn open_test_gpu() -> Option<Gpu> {
+    let skip = std::env::var("FMGPU_SKIP_GPU_TESTS").is_ok_and(|v| v.trim() == "1");
+    match GpuOptions::from_env().and_then(|o| Gpu::new(&o)) {
+        Ok(g) => Some(g),
+        Err(e) if skip => {
+            eprintln!("skipping GPU test (FMGPU_SKIP_GPU_TESTS=1): {e}");
+            None
+        }
+        Err(e) => panic!("no GPU adapter for the GPU tests: {e}"),
     }
 }
 

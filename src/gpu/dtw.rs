@@ -1193,7 +1193,7 @@ mod tests {
     use super::*;
     use crate::cpu::dtw::{dtw_raw, DtwScratch};
     use crate::engine::synthetic;
-    use crate::gpu::context::GpuOptions;
+    use crate::gpu::context::open_test_gpu;
     use crate::rng::Rng;
 
     /// Columns of stripe `st` by their definition: every query frame within the block's
@@ -1261,24 +1261,12 @@ mod tests {
         assert!(unfinished(&vals[..4], 2).is_empty());
     }
 
-    fn open_gpu() -> Option<Gpu> {
-        let skip = std::env::var("FMGPU_SKIP_GPU_TESTS").is_ok_and(|v| v.trim() == "1");
-        match GpuOptions::from_env().and_then(|o| Gpu::new(&o)) {
-            Ok(g) => Some(g),
-            Err(e) if skip => {
-                eprintln!("skipping GPU test (FMGPU_SKIP_GPU_TESTS=1): {e}");
-                None
-            }
-            Err(e) => panic!("no GPU adapter for the GPU tests: {e}"),
-        }
-    }
-
     /// The probe is what turns lavapipe's silent loop limit into an error: a 1200 × 1200
     /// pair (91,275 steps) run in one unbounded dispatch must come back TRUNCATED there,
     /// and right everywhere else; the resumable path gets it right without a rerun.
     #[test]
     fn the_probe_reports_loops_the_driver_cut_short() {
-        let Some(gpu) = open_gpu() else { return };
+        let Some(gpu) = open_test_gpu() else { return };
         let seed = 1200;
         let mut rng = Rng::new(seed);
         let mut set = Trajectories::new(4).unwrap_or_else(|e| panic!("{e}"));

@@ -40,8 +40,9 @@ struct FeatureOut {
     _pad: [f32; 2],
 }
 
-/// Invocations per workgroup: a few subgroups' worth, since segments are independent.
-fn workgroup_size(gpu: &Gpu) -> u32 {
+/// Invocations per workgroup: a few subgroups' worth, since segments are independent
+/// (also the k-NN kernel's: a workgroup of queries).
+pub(crate) fn workgroup_size(gpu: &Gpu) -> u32 {
     let l = gpu.limits();
     (l.lanes() * 4)
         .min(256)

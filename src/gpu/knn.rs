@@ -9,6 +9,7 @@ use rayon::prelude::*;
 use crate::cpu::knn::{merge_best, padded_rows};
 use crate::engine::{EngineError, Neighbor, PointSet, Points};
 use crate::gpu::context::{Bind, Gpu, GpuError, ShaderSource};
+use crate::gpu::features::workgroup_size;
 
 pub(crate) const KNN_SHADER: ShaderSource = ShaderSource {
     name: "knn.wgsl",
@@ -165,16 +166,6 @@ pub struct KnnPlan {
     pub query_chunk: usize,
     /// Dispatches of the whole call, over every query chunk.
     pub dispatches: u64,
-}
-
-/// Invocations per workgroup: a few subgroups' worth of queries.
-fn workgroup_size(gpu: &Gpu) -> u32 {
-    let l = gpu.limits();
-    (l.lanes() * 4)
-        .min(256)
-        .min(l.max_compute_invocations_per_workgroup)
-        .min(l.max_compute_workgroup_size_x)
-        .max(1)
 }
 
 /// Loop steps an invocation takes per dispatch outside the references (query, heap in and
@@ -483,31 +474,19 @@ fn run_chunk(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::gpu::context::GpuOptions;
+    use crate::gpu::context::open_test_gpu;
     use crate::rng::Rng;
 
     /// Adapters whose driver silently ends an invocation's loops after 65,535 iterations
     /// in total (llvmpipe's `LP_MAX_TGSI_LOOP_ITERATIONS`).
     const LOOP_LIMITED_ADAPTERS: &[&str] = &["llvmpipe"];
 
-    fn open_gpu() -> Option<Gpu> {
-        let skip = std::env::var("FMGPU_SKIP_GPU_TESTS").is_ok_and(|v| v.trim() == "1");
-        match GpuOptions::from_env().and_then(|o| Gpu::new(&o)) {
-            Ok(g) => Some(g),
-            Err(e) if skip => {
-                eprintln!("skipping GPU test (FMGPU_SKIP_GPU_TESTS=1): {e}");
-                None
-            }
-            Err(e) => panic!("no GPU adapter for the GPU tests: {e}"),
-        }
-    }
-
     /// A probe of 70,000 trips is itself past lavapipe's loop limit: the driver cuts it
     /// short, and the call must fail with the typed error rather than return the heaps.
     /// Elsewhere the probe completes and the answer is the normal one.
     #[test]
     fn the_probe_turns_loops_cut_short_into_an_error() {
-        let Some(gpu) = open_gpu() else { return };
+        let Some(gpu) = open_test_gpu() else { return };
         let seed = 1010;
         let mut rng = Rng::new(seed);
         let mut pts = |n: usize| {
