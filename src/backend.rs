@@ -19,12 +19,12 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::cpu::{CpuBackend, CpuRefs};
+use crate::cpu::{CpuBackend, CpuPointRefs, CpuRefs};
 use crate::engine::{
-    Backend, ClassStats, DtwOptions, EngineError, FeatureTable, Pairs, ReferenceSet, Result,
-    SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
+    Backend, ClassStats, DtwOptions, EngineError, FeatureTable, Neighbor, Pairs, PointSet, Points,
+    ReferenceSet, Result, SegmentBatch, SegmentFeatures, Trajectories, WarpPath,
 };
-use crate::gpu::{GpuBackend, GpuOptions, GpuRefs};
+use crate::gpu::{GpuBackend, GpuOptions, GpuPointRefs, GpuRefs};
 
 /// What `--backend` asks for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -94,6 +94,28 @@ impl ReferenceSet for AnyRefs {
         match self {
             AnyRefs::Gpu(r) => r.frames_of(i),
             AnyRefs::Cpu(r) => r.frames_of(i),
+        }
+    }
+}
+
+/// A point set resident on whichever backend uploaded it.
+pub enum AnyPointRefs {
+    Gpu(GpuPointRefs),
+    Cpu(CpuPointRefs),
+}
+
+impl PointSet for AnyPointRefs {
+    fn len(&self) -> usize {
+        match self {
+            AnyPointRefs::Gpu(r) => r.len(),
+            AnyPointRefs::Cpu(r) => r.len(),
+        }
+    }
+
+    fn dim(&self) -> usize {
+        match self {
+            AnyPointRefs::Gpu(r) => r.dim(),
+            AnyPointRefs::Cpu(r) => r.dim(),
         }
     }
 }
@@ -213,5 +235,29 @@ impl Backend for AnyBackend {
     ) -> Result<Vec<f32>> {
         with_refs!(self, refs, |b, r| b
             .dtw_bounded(queries, r, pairs, thresholds, opts))
+    }
+
+    type PointRefs = AnyPointRefs;
+
+    fn upload_points(&self, points: &Points, groups: &[u32]) -> Result<AnyPointRefs> {
+        match self {
+            AnyBackend::Gpu(b) => b.upload_points(points, groups).map(AnyPointRefs::Gpu),
+            AnyBackend::Cpu(b) => b.upload_points(points, groups).map(AnyPointRefs::Cpu),
+        }
+    }
+
+    fn knn(
+        &self,
+        queries: &Points,
+        refs: &AnyPointRefs,
+        k: usize,
+        exclude: Option<&[u32]>,
+    ) -> Result<Vec<Vec<Neighbor>>> {
+        match (self, refs) {
+            (AnyBackend::Gpu(b), AnyPointRefs::Gpu(r)) => b.knn(queries, r, k, exclude),
+            (AnyBackend::Cpu(b), AnyPointRefs::Cpu(r)) => b.knn(queries, r, k, exclude),
+            (AnyBackend::Gpu(_), AnyPointRefs::Cpu(_)) => Err(mismatch("cpu", "gpu")),
+            (AnyBackend::Cpu(_), AnyPointRefs::Gpu(_)) => Err(mismatch("gpu", "cpu")),
+        }
     }
 }

@@ -638,6 +638,217 @@ pub fn bound_margin(n: usize, m: usize) -> f32 {
     1.0 + 4.0 * (n + m) as f32 * f32::EPSILON
 }
 
+// ---------------------------------------------------------------------------------------
+// k nearest neighbours over feature vectors
+
+/// The largest point dimension the k-NN kernel is compiled for: a query lives in one
+/// invocation's private array of `MAX_POINT_DIM / 4` vec4s, and a reference tile of
+/// `TILE_VEC4S` vec4s in workgroup memory holds 24 such points (shaders/knn.wgsl). The
+/// feature windows the estimator builds have 24–96 values.
+pub const MAX_POINT_DIM: usize = 128;
+
+/// The most neighbours one k-NN query may ask for: each invocation keeps its k best in a
+/// private max-heap of `MAX_KNN_K` entries (registers or local memory), and the kernel's
+/// state holds k entries per query and slice. Neighbour averaging uses k ≈ 5–50.
+pub const MAX_KNN_K: usize = 64;
+
+/// The index of an empty heap slot (`NONE` in knn.wgsl): both backends' heaps start so.
+pub const KNN_NONE: u32 = u32::MAX;
+
+/// References per candidate mask (`SUB` in knn.wgsl), in both backends' inner loops.
+pub const KNN_SUB: usize = 32;
+
+/// Points padded with zeros to whole vec4s, as both backends store them: zeros add
+/// nothing to a squared difference, so the distance is that of the original values.
+pub fn padded_rows(points: &Points) -> (usize, Vec<[f32; 4]>) {
+    let dim = points.dim();
+    let d4 = dim.div_ceil(4);
+    let mut rows = vec![[0.0f32; 4]; points.len() * d4];
+    for (i, out) in rows.chunks_exact_mut(d4.max(1)).enumerate() {
+        for (x, &v) in points.row(i).iter().enumerate() {
+            out[x / 4][x % 4] = v;
+        }
+    }
+    (d4, rows)
+}
+
+/// The `k` first of a query's heap entries (several slices' worth), nearest first, ties
+/// by index, empty slots dropped.
+pub fn merge_best(entries: impl IntoIterator<Item = (f32, u32)>, k: usize) -> Vec<Neighbor> {
+    let mut all: Vec<(f32, u32)> = entries.into_iter().filter(|e| e.1 != KNN_NONE).collect();
+    all.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    all.truncate(k);
+    all.into_iter()
+        .map(|(distance, index)| Neighbor { index, distance })
+        .collect()
+}
+
+/// `len` points of `dim` values each, row-major (1 ≤ dim ≤ [`MAX_POINT_DIM`]; every value
+/// finite).
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct Points {
+    dim: usize,
+    data: Vec<f32>,
+}
+
+impl Points {
+    /// An empty set of `dim`-dimensional points.
+    pub fn new(dim: usize) -> Result<Self> {
+        if dim == 0 || dim > MAX_POINT_DIM {
+            return Err(invalid(
+                "points",
+                format!("point dimension must be 1..={MAX_POINT_DIM}, got {dim}"),
+            ));
+        }
+        Ok(Points {
+            dim,
+            data: Vec::new(),
+        })
+    }
+
+    /// Appends one point of `dim` values.
+    pub fn push(&mut self, point: &[f32]) -> Result<()> {
+        if point.len() != self.dim {
+            return Err(invalid(
+                "points",
+                format!(
+                    "point {} has {} values, the set has {} per point",
+                    self.len(),
+                    point.len(),
+                    self.dim
+                ),
+            ));
+        }
+        check_finite_rows("points", point, self.dim, self.len())?;
+        self.data.extend_from_slice(point);
+        Ok(())
+    }
+
+    /// Takes `data.len() / dim` points stored row-major.
+    pub fn from_vec(dim: usize, data: Vec<f32>) -> Result<Self> {
+        let empty = Points::new(dim)?;
+        if !data.len().is_multiple_of(dim) {
+            return Err(invalid(
+                "points",
+                format!(
+                    "{} values is not a whole number of {dim}-dimensional points",
+                    data.len()
+                ),
+            ));
+        }
+        check_finite_rows("points", &data, dim, 0)?;
+        Ok(Points { data, ..empty })
+    }
+
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    pub fn len(&self) -> usize {
+        self.data.len() / self.dim.max(1)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    /// The `dim` values of point `i` (empty if out of range).
+    pub fn row(&self, i: usize) -> &[f32] {
+        self.data
+            .get(i * self.dim..(i + 1) * self.dim)
+            .unwrap_or(&[])
+    }
+
+    /// All values, point after point.
+    pub fn data(&self) -> &[f32] {
+        &self.data
+    }
+}
+
+/// Fails on the first non-finite value, naming its point (`first` is the index of the
+/// first row given) and position.
+fn check_finite_rows(what: &'static str, values: &[f32], dim: usize, first: usize) -> Result<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(at) => Err(invalid(
+            what,
+            format!(
+                "value {} of point {} is {} (values must be finite)",
+                at % dim,
+                first + at / dim,
+                values[at]
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// What a resident (uploaded) point set can say about itself.
+pub trait PointSet: Send + Sync {
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn dim(&self) -> usize;
+}
+
+/// Checks shared by both backends' k-NN entry points: matching dimensions, k in
+/// 1..=[`MAX_KNN_K`], and one excluded group per query.
+pub fn check_knn_inputs<R: PointSet + ?Sized>(
+    queries: &Points,
+    refs: &R,
+    k: usize,
+    exclude: Option<&[u32]>,
+) -> Result<()> {
+    if queries.dim() != refs.dim() {
+        return Err(InputError::DimensionMismatch {
+            query: queries.dim(),
+            reference: refs.dim(),
+        }
+        .into());
+    }
+    if k == 0 || k > MAX_KNN_K {
+        return Err(invalid(
+            "k nearest neighbours",
+            format!("k must be 1..={MAX_KNN_K}, got {k}"),
+        ));
+    }
+    if let Some(ex) = exclude {
+        if ex.len() != queries.len() {
+            return Err(invalid(
+                "k nearest neighbours",
+                format!(
+                    "{} excluded groups for {} queries (one per query)",
+                    ex.len(),
+                    queries.len()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Checks an upload: one group per point, and indices that fit the kernels' u32 (with
+/// `u32::MAX` kept for "no neighbour").
+pub fn check_point_upload(points: &Points, groups: &[u32]) -> Result<()> {
+    if groups.len() != points.len() {
+        return Err(invalid(
+            "reference points",
+            format!(
+                "{} groups for {} points (one per point)",
+                groups.len(),
+                points.len()
+            ),
+        ));
+    }
+    if points.len() >= u32::MAX as usize {
+        return Err(invalid(
+            "reference points",
+            format!("{} points; at most {} fit", points.len(), u32::MAX - 1),
+        ));
+    }
+    Ok(())
+}
+
 /// The compute engine. Every method has the same meaning on both backends; the GPU and CPU
 /// results agree to float rounding (see the tests).
 pub trait Backend: Send + Sync {
@@ -726,6 +937,28 @@ pub trait Backend: Send + Sync {
     ) -> Result<TopK> {
         top_k_by_rounds(self, queries, refs, k, opts, Some(allowed))
     }
+
+    // k nearest neighbours over feature vectors
+
+    /// The backend's resident form of a point set.
+    type PointRefs: PointSet;
+
+    /// Uploads reference points once, with one group id per point (e.g. the take it came
+    /// from), to be reused by many [`Backend::knn`] calls.
+    fn upload_points(&self, points: &Points, groups: &[u32]) -> Result<Self::PointRefs>;
+
+    /// The `k` nearest references of every query under squared Euclidean distance
+    /// (`Neighbor::distance` is that squared distance), nearest first, ties by reference
+    /// index. With `exclude`, query `i` skips the references whose group equals
+    /// `exclude[i]` (cross-validation holds a take out without re-uploading). A query gets
+    /// fewer than `k` when fewer references qualify. 1 ≤ k ≤ [`MAX_KNN_K`].
+    fn knn(
+        &self,
+        queries: &Points,
+        refs: &Self::PointRefs,
+        k: usize,
+        exclude: Option<&[u32]>,
+    ) -> Result<Vec<Vec<Neighbor>>>;
 }
 
 /// Best-k list of one query, sorted by (reported distance, index) like the exhaustive

@@ -1,8 +1,8 @@
 //! A backend decorator that times every call, so a benchmark pass splits into backend work
 //! and the host's own work (`fmgpu bench estimate`).
 use crate::engine::{
-    Backend, ClassStats, DtwOptions, FeatureTable, Pairs, PruneStats, Result, SegmentBatch,
-    SegmentFeatures, TopK, Trajectories, WarpPath,
+    Backend, ClassStats, DtwOptions, FeatureTable, Neighbor, Pairs, Points, PruneStats, Result,
+    SegmentBatch, SegmentFeatures, TopK, Trajectories, WarpPath,
 };
 use serde::Serialize;
 use std::time::Instant;
@@ -186,6 +186,22 @@ impl<B: Backend> Backend for Timed<B> {
         })?;
         self.record_search(&out);
         Ok(out)
+    }
+
+    type PointRefs = B::PointRefs;
+
+    fn upload_points(&self, points: &Points, groups: &[u32]) -> Result<B::PointRefs> {
+        self.time("upload_points", || self.inner.upload_points(points, groups))
+    }
+
+    fn knn(
+        &self,
+        queries: &Points,
+        refs: &B::PointRefs,
+        k: usize,
+        exclude: Option<&[u32]>,
+    ) -> Result<Vec<Vec<Neighbor>>> {
+        self.time("knn", || self.inner.knn(queries, refs, k, exclude))
     }
 }
 
