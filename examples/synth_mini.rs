@@ -166,7 +166,7 @@ fn synthesise(
         };
         let take = fmgpu::motion::analysis::analyze_hand(bvh, map, &Default::default())?;
         let features = take_features(backend, &[&take])?.remove(0);
-        let estimates = est.estimate(&take, &features)?;
+        let estimates = est.estimate(&take, &features)?.segments;
         let layout = lib.working_layout(est.side()).ok_or("no layout")?;
         let started = Instant::now();
         let a = assemble(
@@ -399,7 +399,7 @@ fn main() -> Result<(), Error> {
                 .find(|h| h.side == side)
                 .ok_or("hand")?;
             let features = take_features(&backend, &[&hand])?.remove(0);
-            let estimates = estimator.estimate(&hand, &features)?;
+            let estimates = estimator.estimate(&hand, &features)?.segments;
             cases.push(Case {
                 take: hand,
                 estimates,

@@ -190,7 +190,10 @@ fn an_input_on_another_skeleton_is_estimated_like_the_original() {
         let features = take_features(&backend, &[&take])
             .expect("features")
             .remove(0);
-        estimator.estimate(&take, &features).expect("estimate")
+        estimator
+            .estimate(&take, &features)
+            .expect("estimate")
+            .segments
     };
     let a = run(&original);
     let b = run(&other);
@@ -330,12 +333,25 @@ fn takes_estimated_in_one_batch_match_one_by_one() {
         assert_eq!(together.len(), takes.len());
         for (t, ((take, feats), got)) in batch.iter().zip(&together).enumerate() {
             let alone = estimator.estimate(take, feats).expect("alone");
+            // The per-frame method gives the take's motion itself, the same either way.
+            assert_eq!(got.fingers, alone.fingers, "{method:?} take {t}");
+            if method == Method::Frames {
+                let layout = library().working_layout(HandSide::Right).expect("layout");
+                let frames = take.wrist.positions.len();
+                let fingers = got.fingers.as_ref().expect("per-frame motion");
+                assert_eq!(fingers.len(), frames * layout.joints.len());
+            }
+            let (got, alone) = (&got.segments, &alone.segments);
             assert_eq!(got.len(), alone.len(), "{method:?} take {t}");
-            for (s, (a, b)) in got.iter().zip(&alone).enumerate() {
+            for (s, (a, b)) in got.iter().zip(alone).enumerate() {
                 let at = format!("{method:?} take {t} segment {s}");
                 assert_eq!((a.start, a.end), (b.start, b.end), "{at}");
+                assert_eq!((a.phase, a.gesture), (b.phase, b.gesture), "{at}");
                 assert_eq!(a.decision, b.decision, "{at}");
                 assert_eq!(a.retrieved.len(), b.retrieved.len(), "{at}");
+                if method == Method::Frames {
+                    continue;
+                }
                 assert!(!a.retrieved.is_empty(), "{at}: nothing retrieved");
                 for (x, y) in a.retrieved.iter().zip(&b.retrieved) {
                     assert_eq!((x.segment, &x.frames), (y.segment, &y.frames), "{at}");
@@ -479,7 +495,10 @@ fn held_out_file_case(position_weight: f32) {
             };
             let estimator =
                 Estimator::new(&backend, &sub, HandSide::Right, options).expect("estimator");
-            let estimates = estimator.estimate(&take, &features).expect("estimate");
+            let estimates = estimator
+                .estimate(&take, &features)
+                .expect("estimate")
+                .segments;
             let outcomes = &report
                 .methods
                 .iter()

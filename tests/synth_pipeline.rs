@@ -51,7 +51,10 @@ fn a_stripped_free_form_take_gets_fingers_nearer_the_truth_than_the_mean_pose() 
         .expect("features")
         .remove(0);
     let estimator = Estimator::new(&backend, &lib, side, EstimateOptions::default()).expect("fit");
-    let estimates = estimator.estimate(&take, &features).expect("estimate");
+    let estimates = estimator
+        .estimate(&take, &features)
+        .expect("estimate")
+        .segments;
     let pieces: Vec<Piece> = estimates
         .iter()
         .map(|e| Piece {

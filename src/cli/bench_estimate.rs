@@ -13,7 +13,7 @@ use fmgpu::bench_data::clips::{generate_and_analyse, ClipStream, LibraryGrower, 
 use fmgpu::bench_data::timed::{BackendTimes, KernelTime, Timed};
 use fmgpu::dataset::GestureType;
 use fmgpu::engine::{Backend, SegmentFeatures};
-use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method, SegmentEstimate};
+use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method, TakeEstimate};
 use fmgpu::library::build::BuildOptions;
 use fmgpu::library::Library;
 use fmgpu::mocap::hand::HandSide;
@@ -87,7 +87,8 @@ pub struct EstimateBenchArgs {
 }
 
 fn parse_method(s: &str) -> Result<Method, String> {
-    Method::parse(s).ok_or_else(|| format!("unknown method {s:?}: mousas, flat or joerg2012"))
+    Method::parse(s)
+        .ok_or_else(|| format!("unknown method {s:?}: mousas, flat, joerg2012 or frames"))
 }
 
 /// The sizes in force after --quick and explicit flags.
@@ -434,10 +435,7 @@ impl<'a> MethodBench<'a> {
     }
 
     /// Estimates every query once, `batch` hand takes per call (in query order per hand).
-    fn pass(
-        &self,
-        queries: &[Query],
-    ) -> anyhow::Result<(f64, BackendTimes, Vec<Vec<SegmentEstimate>>)> {
+    fn pass(&self, queries: &[Query]) -> anyhow::Result<(f64, BackendTimes, Vec<TakeEstimate>)> {
         if let Some(q) = queries
             .iter()
             .find(|q| !self.estimators.iter().any(|e| e.side() == q.side))
@@ -446,7 +444,7 @@ impl<'a> MethodBench<'a> {
         }
         self.backend.take();
         let t = Instant::now();
-        let mut out = vec![Vec::new(); queries.len()];
+        let mut out = vec![TakeEstimate::default(); queries.len()];
         for e in &self.estimators {
             let mine: Vec<usize> = (0..queries.len())
                 .filter(|&i| queries[i].side == e.side())
@@ -477,7 +475,7 @@ impl<'a> MethodBench<'a> {
         // Over the strokes (the clips' active segments), as `eval` scores gesture types.
         let (mut segments, mut agree) = (0usize, 0usize);
         for (q, estimates) in queries.iter().zip(&first) {
-            for (e, s) in estimates.iter().zip(&q.hand.segments) {
+            for (e, s) in estimates.segments.iter().zip(&q.hand.segments) {
                 if s.phase != Phase::Active {
                     continue;
                 }
@@ -683,13 +681,7 @@ pub fn run(globals: &Globals, args: &EstimateBenchArgs) -> anyhow::Result<()> {
 
     let mut benches = Vec::new();
     for &method in &args.methods {
-        let estimate_options = EstimateOptions {
-            method,
-            blend: args.method_args.blend.max(1),
-            position_weight: args.method_args.position_weight,
-            model: args.method_args.model_options(),
-            ..EstimateOptions::default()
-        };
+        let estimate_options = args.method_args.estimate_options(method)?;
         let mut b = MethodBench::fit(&backend, &library, estimate_options, &sides, args.batch)?;
         b.warm_up(&library, &queries)?;
         benches.push(b);

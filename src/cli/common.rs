@@ -3,7 +3,9 @@
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use fmgpu::estimate::candidates::PassiveContext;
+use fmgpu::estimate::frames::{FrameOptions, FrameRestrict, WindowOptions};
 use fmgpu::estimate::model::{ModelOptions, PhaseChoice, ScorerChoice};
+use fmgpu::estimate::pipeline::{EstimateOptions, Method};
 use fmgpu::library::build::LabelSource;
 use fmgpu::mocap::hand::HandSide;
 use fmgpu::synth::{SynthOptions, TimeMap, Transitions};
@@ -123,9 +125,79 @@ pub struct MethodArgs {
     /// orientation only, as Eq. 10).
     #[arg(long, default_value_t = 0.0)]
     pub position_weight: f32,
+    /// Per-frame method: library frames averaged per input frame.
+    #[arg(long, default_value_t = FrameOptions::default().k as u64, value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub frames_k: u64,
+    /// Per-frame method: the wrist-motion window reaches this far before and after a frame.
+    #[arg(long, default_value_t = FrameOptions::default().window.half_width_s, value_name = "SECONDS")]
+    pub frames_window_s: f32,
+    /// Per-frame method: weights of wrist position, orientation and velocity, `P,O,V`.
+    #[arg(long, value_delimiter = ',', num_args = 1, value_name = "P,O,V")]
+    pub frames_weights: Vec<f32>,
+    /// Per-frame method: σ of the temporal smoothing of the estimated poses.
+    #[arg(long, default_value_t = FrameOptions::default().smoothing_s, value_name = "SECONDS")]
+    pub frames_smoothing_s: f32,
+    /// Per-frame method: none (neighbours from any library frame) or type (from the frames
+    /// of the segment's estimated phase and gesture type: the paper's hierarchy per frame).
+    #[arg(long, default_value = "none", value_parser = parse_restrict)]
+    pub frames_restrict: FrameRestrict,
+    /// Per-frame method: every n-th library frame is a reference.
+    #[arg(long, default_value_t = FrameOptions::default().stride)]
+    pub frames_stride: usize,
+}
+
+fn parse_restrict(s: &str) -> Result<FrameRestrict, String> {
+    FrameRestrict::parse(s).ok_or_else(|| format!("unknown restriction {s:?}: none or type"))
 }
 
 impl MethodArgs {
+    /// The estimator's options for `method` with these settings.
+    pub fn estimate_options(&self, method: Method) -> anyhow::Result<EstimateOptions> {
+        let d = FrameOptions::default();
+        let weights = match self.frames_weights.as_slice() {
+            [] => [
+                d.window.position_weight,
+                d.window.orientation_weight,
+                d.window.velocity_weight,
+            ],
+            [p, o, v] if [p, o, v].iter().all(|w| w.is_finite() && **w >= 0.0) => [*p, *o, *v],
+            w => bail!("--frames-weights {w:?}: expected three non-negative weights P,O,V"),
+        };
+        if !(self.frames_window_s.is_finite() && (0.0..=5.0).contains(&self.frames_window_s)) {
+            bail!(
+                "--frames-window-s {}: expected 0 to 5 seconds",
+                self.frames_window_s
+            );
+        }
+        if !(self.frames_smoothing_s.is_finite() && (0.0..=2.0).contains(&self.frames_smoothing_s))
+        {
+            bail!(
+                "--frames-smoothing-s {}: expected 0 to 2 seconds",
+                self.frames_smoothing_s
+            );
+        }
+        Ok(EstimateOptions {
+            method,
+            blend: self.blend.max(1),
+            position_weight: self.position_weight,
+            model: self.model_options(),
+            frames: FrameOptions {
+                window: WindowOptions {
+                    half_width_s: self.frames_window_s,
+                    samples_per_side: d.window.samples_per_side,
+                    position_weight: weights[0],
+                    orientation_weight: weights[1],
+                    velocity_weight: weights[2],
+                },
+                k: self.frames_k as usize,
+                smoothing_s: self.frames_smoothing_s,
+                restrict: self.frames_restrict,
+                stride: self.frames_stride.max(1),
+            },
+            ..EstimateOptions::default()
+        })
+    }
+
     pub fn model_options(&self) -> ModelOptions {
         ModelOptions {
             phase: self.phase,

@@ -5,7 +5,7 @@ use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
 use fmgpu::engine::Backend;
-use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
+use fmgpu::estimate::pipeline::{Estimator, Method};
 use fmgpu::library::Library;
 use fmgpu::mocap::find_hands;
 use fmgpu::mocap::read_bvh;
@@ -40,7 +40,8 @@ pub struct EstimateArgs {
 }
 
 fn parse_method(s: &str) -> Result<Method, String> {
-    Method::parse(s).ok_or_else(|| format!("unknown method {s:?}: mousas, flat or joerg2012"))
+    Method::parse(s)
+        .ok_or_else(|| format!("unknown method {s:?}: mousas, flat, joerg2012 or frames"))
 }
 /// One segment of `--json` (README, "estimate --json").
 #[derive(Serialize)]
@@ -82,13 +83,7 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
     let hands = find_hands(&bvh.skeleton, args.hand_map.as_deref())
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.input.display()))?;
     let backend = super::open_backend(globals.backend)?;
-    let options = EstimateOptions {
-        method: args.method,
-        blend: args.method_args.blend.max(1),
-        position_weight: args.method_args.position_weight,
-        model: args.method_args.model_options(),
-        ..Default::default()
-    };
+    let options = args.method_args.estimate_options(args.method)?;
     let mut out = Vec::new();
     for side in args.hand.sides() {
         let Some(map) = hands.get(side) else {
@@ -104,6 +99,7 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
             .with_context(|| format!("fitting the {side}-hand library"))?;
         let estimates = estimator.estimate(&take, &features)?;
         let segments = estimates
+            .segments
             .iter()
             .map(|e| {
                 let best = e.retrieved.first();

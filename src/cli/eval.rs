@@ -51,6 +51,10 @@ pub struct EvalArgs {
     method_args: MethodArgs,
     #[command(flatten)]
     synth_args: SynthArgs,
+    /// Only these method rows (comma-separated, as the table names them: mousas/auto,
+    /// mousas/printed, flat, joerg2012, frames, frames/type, ...); the baselines always run.
+    #[arg(long, value_delimiter = ',', value_name = "ROWS")]
+    only: Vec<String>,
     /// Skip the finger-pose oracle (it warps every pair of segments).
     #[arg(long)]
     no_oracle: bool,
@@ -101,14 +105,13 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
         block_s: args.block_s,
         guard_s: args.guard_s,
         synth: args.synth_args.options()?,
+        only: args.only.clone(),
         sides: args.hand.sides(),
         oracle: !args.no_oracle,
         details: args.details,
         ..Default::default()
     };
-    options.estimate.blend = args.method_args.blend.max(1);
-    options.estimate.position_weight = args.method_args.position_weight;
-    options.estimate.model = args.method_args.model_options();
+    options.estimate = args.method_args.estimate_options(options.estimate.method)?;
     let t0 = std::time::Instant::now();
     let bar = progress_bar(0, "cross-validating");
     let mut result =

@@ -7,7 +7,7 @@ use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
 use fmgpu::engine::Backend;
-use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method, SegmentEstimate};
+use fmgpu::estimate::pipeline::{Estimator, Method, SegmentEstimate, TakeEstimate};
 use fmgpu::estimate::stats::{angle_between, mean_quat};
 use fmgpu::library::Library;
 use fmgpu::mocap::hand::HandSide;
@@ -68,7 +68,8 @@ pub struct SynthCliArgs {
 }
 
 fn parse_method(s: &str) -> Result<Method, String> {
-    Method::parse(s).ok_or_else(|| format!("unknown method {s:?}: mousas, flat or joerg2012"))
+    Method::parse(s)
+        .ok_or_else(|| format!("unknown method {s:?}: mousas, flat, joerg2012 or frames"))
 }
 
 /// One library segment as the report names it.
@@ -195,13 +196,7 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
     }
     let library = Library::load(&args.library)?;
     let backend = super::open_backend(globals.backend)?;
-    let options = EstimateOptions {
-        method: args.method,
-        blend: args.method_args.blend.max(1),
-        position_weight: args.method_args.position_weight,
-        model: args.method_args.model_options(),
-        ..Default::default()
-    };
+    let options = args.method_args.estimate_options(args.method)?;
     let synth = args.synth_args.options()?;
     // One estimator per hand the library has; a hand it lacks is said once and skipped.
     let mut estimators = Vec::new();
@@ -327,12 +322,12 @@ fn estimate_inputs<B: Backend>(
     backend: &B,
     estimators: &[Estimator<'_, B>],
     inputs: &[Input],
-) -> anyhow::Result<Vec<Vec<Vec<SegmentEstimate>>>> {
+) -> anyhow::Result<Vec<Vec<TakeEstimate>>> {
     let all: Vec<&HandTake> = inputs.iter().flat_map(|i| &i.takes).collect();
     let features = take_features(backend, &all).context("computing segment features")?;
-    let mut out: Vec<Vec<Vec<SegmentEstimate>>> = inputs
+    let mut out: Vec<Vec<TakeEstimate>> = inputs
         .iter()
-        .map(|i| vec![Vec::new(); i.takes.len()])
+        .map(|i| vec![TakeEstimate::default(); i.takes.len()])
         .collect();
     for e in estimators {
         let mut batch = Vec::new();
@@ -364,7 +359,7 @@ fn finish<B: Backend>(
     synth: &SynthOptions,
     job: &Job,
     input: &Input,
-    estimates: &[Vec<SegmentEstimate>],
+    estimates: &[TakeEstimate],
 ) -> anyhow::Result<FileReport> {
     let frames = input.bvh.motion.num_frames;
     let fps = input.bvh.motion.fps() as f32;
@@ -406,7 +401,11 @@ fn finish<B: Backend>(
         hands.push(HandReport {
             hand: side.name(),
             fingers_added: out.added.contains(side),
-            segments: est.iter().map(|s| segment_report(library, s)).collect(),
+            segments: est
+                .segments
+                .iter()
+                .map(|s| segment_report(library, s))
+                .collect(),
             transitions: a.transitions.clone(),
             error,
         });

@@ -5,8 +5,15 @@
 //! backend's nearest-neighbour search, and their finger poses are averaged in quaternion
 //! space and lightly smoothed over time. This module holds the host side: the window
 //! features, their scaling, pose averaging and smoothing.
+use crate::engine::{Backend, EngineError, Points};
+use crate::library::{Library, LibraryError};
+use crate::motion::analysis::HandTake;
+use crate::motion::fingers::HandLayout;
+use crate::motion::retarget::Retarget;
+use crate::motion::Phase;
 use glam::{Mat3, Quat, Vec3, Vec4};
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// Which part of the wrist's motion a feature dimension describes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -378,5 +385,365 @@ mod tests {
         assert!(angle_between(s[4], Quat::from_rotation_x(0.3)) < 1e-4);
         assert!(angle_between(s[0], a) < 0.02 && angle_between(s[8], b) < 0.02);
         assert_eq!(smooth_rotations(&step, 1, 0.0), step);
+    }
+}
+
+/// Which library frames a frame's neighbours may come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameRestrict {
+    /// Any frame of the hand.
+    None,
+    /// The paper's hierarchy per frame: a frame of a segment decided active takes its
+    /// neighbours from the active frames of the segment's estimated gesture type, a
+    /// passive one from the passive frames.
+    Type,
+}
+
+impl FrameRestrict {
+    pub fn name(self) -> &'static str {
+        match self {
+            FrameRestrict::None => "none",
+            FrameRestrict::Type => "type",
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<FrameRestrict> {
+        [FrameRestrict::None, FrameRestrict::Type]
+            .into_iter()
+            .find(|r| r.name() == name)
+    }
+}
+
+/// Settings of the per-frame method.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrameOptions {
+    pub window: WindowOptions,
+    /// Neighbours averaged per frame.
+    pub k: usize,
+    /// σ of the temporal smoothing of the averaged poses, seconds.
+    pub smoothing_s: f32,
+    pub restrict: FrameRestrict,
+    /// Every n-th library frame is a reference (neighbouring frames are near copies).
+    pub stride: usize,
+}
+
+impl Default for FrameOptions {
+    fn default() -> Self {
+        FrameOptions {
+            window: WindowOptions::default(),
+            k: 8,
+            smoothing_s: 0.05,
+            restrict: FrameRestrict::None,
+            stride: 2,
+        }
+    }
+}
+
+/// Every frame of one hand of a library: its window features (unscaled), where it comes
+/// from, and its finger pose in the hand's working layout. Consecutive segments of a take
+/// share their boundary frame; it is kept once, with the later segment.
+#[derive(Debug)]
+pub struct LibraryFrames {
+    /// The window shape the features were computed with: half width (s), samples per side.
+    pub shape: (f32, usize),
+    pub dim: usize,
+    /// `rows × dim`.
+    pub features: Vec<f32>,
+    /// Per row: the library segment and its source take.
+    pub segment: Vec<u32>,
+    pub source: Vec<u32>,
+    pub layout: HandLayout,
+    /// `rows × layout.joints.len()`.
+    pub fingers: Vec<Quat>,
+}
+
+impl LibraryFrames {
+    pub fn rows(&self) -> usize {
+        self.segment.len()
+    }
+
+    /// The finger pose of row `r`.
+    pub fn pose(&self, r: usize) -> &[Quat] {
+        let j = self.layout.joints.len();
+        &self.fingers[r * j..(r + 1) * j]
+    }
+
+    /// The frames of `members` (sorted library segments of one hand), take by take.
+    pub fn build(
+        library: &Library,
+        members: &[u32],
+        window: &WindowOptions,
+    ) -> Result<LibraryFrames, LibraryError> {
+        let side = members.first().map_or(crate::mocap::HandSide::Right, |&g| {
+            library.segments[g as usize].side
+        });
+        let layout = library
+            .working_layout(side)
+            .cloned()
+            .unwrap_or_else(|| HandLayout {
+                side,
+                wrist: String::new(),
+                forearm: None,
+                joints: Vec::new(),
+            });
+        let mut out = LibraryFrames {
+            shape: (window.half_width_s, window.samples_per_side),
+            dim: window.dim(),
+            features: Vec::new(),
+            segment: Vec::new(),
+            source: Vec::new(),
+            layout,
+            fingers: Vec::new(),
+        };
+        let mut sources: Vec<u32> = members
+            .iter()
+            .map(|&g| library.segments[g as usize].source)
+            .collect();
+        sources.sort_unstable();
+        sources.dedup();
+        let mut retargets: Vec<Option<Option<Retarget>>> = vec![None; library.layouts.len()];
+        for source in sources {
+            let segments: Vec<u32> = library
+                .take_segments(source, side)
+                .into_iter()
+                .filter(|g| members.binary_search(g).is_ok())
+                .collect();
+            let Some(take) = library.segments_take(&segments) else {
+                continue;
+            };
+            let w = &take.take.wrist;
+            let features = window_features(&w.positions, &w.rotations, w.fps, window);
+            let last = segments.len() - 1;
+            for (i, (&g, s)) in segments.iter().zip(&take.take.segments).enumerate() {
+                let seg = &library.segments[g as usize];
+                let retarget = retargets[seg.layout as usize].get_or_insert_with(|| {
+                    let from = &library.layouts[seg.layout as usize];
+                    (*from != out.layout).then(|| Retarget::new(from, &out.layout))
+                });
+                let fingers = library.fingers(g as usize)?;
+                let fingers = match retarget {
+                    Some(r) => std::borrow::Cow::Owned(r.apply_frames(&fingers)),
+                    None => fingers,
+                };
+                let joints = out.layout.joints.len();
+                let end = if i == last { s.end } else { s.end - 1 };
+                for t in s.start..=end {
+                    out.features
+                        .extend_from_slice(&features[t * out.dim..(t + 1) * out.dim]);
+                    out.segment.push(g);
+                    out.source.push(source);
+                    let f = t - s.start;
+                    out.fingers
+                        .extend_from_slice(&fingers[f * joints..(f + 1) * joints]);
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// The per-frame method fitted on the frames a fit may use: their scaling and the
+/// reference sets resident on the backend (all frames, and with [`FrameRestrict::Type`]
+/// one set per gesture type's active frames and one of the passive frames).
+pub struct FrameFit<B: Backend> {
+    pub options: FrameOptions,
+    pub frames: Arc<LibraryFrames>,
+    pub scaler: FrameScaler,
+    /// Per reference set: which frames it holds (rows of `frames`), and the resident set.
+    sets: Vec<(FrameSet, Vec<u32>, B::PointRefs)>,
+}
+
+/// A reference set of the per-frame method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum FrameSet {
+    All,
+    Type(u32),
+    Passive,
+}
+
+impl<B: Backend> FrameFit<B> {
+    /// Fits on the rows of `frames` whose segment `keeps` keeps.
+    pub fn new(
+        backend: &B,
+        library: &Library,
+        frames: Arc<LibraryFrames>,
+        options: FrameOptions,
+        keeps: impl Fn(u32) -> bool,
+    ) -> Result<Self, EngineError> {
+        let kept: Vec<u32> = (0..frames.rows() as u32)
+            .filter(|&r| keeps(frames.segment[r as usize]))
+            .collect();
+        let dim = frames.dim;
+        let mut rows = Vec::with_capacity(kept.len() * dim);
+        for &r in &kept {
+            rows.extend_from_slice(&frames.features[r as usize * dim..(r as usize + 1) * dim]);
+        }
+        let scaler = FrameScaler::fit(&rows, &options.window);
+        let stride = options.stride.max(1);
+        let references: Vec<u32> = kept.iter().copied().step_by(stride).collect();
+        let mut wanted: Vec<(FrameSet, Vec<u32>)> = vec![(FrameSet::All, references.clone())];
+        if options.restrict == FrameRestrict::Type {
+            let mut by_set: std::collections::BTreeMap<FrameSet, Vec<u32>> = Default::default();
+            for &r in &references {
+                let s = &library.segments[frames.segment[r as usize] as usize];
+                let set = match (s.phase, s.label) {
+                    (Phase::Active, Some(l)) => FrameSet::Type(l),
+                    (Phase::Active, None) => continue,
+                    (Phase::Passive, _) => FrameSet::Passive,
+                };
+                by_set.entry(set).or_default().push(r);
+            }
+            wanted.extend(by_set);
+        }
+        let mut sets = Vec::with_capacity(wanted.len());
+        for (set, members) in wanted {
+            let mut data = Vec::with_capacity(members.len() * dim);
+            for &r in &members {
+                data.extend_from_slice(&frames.features[r as usize * dim..(r as usize + 1) * dim]);
+            }
+            scaler.apply(&mut data);
+            let groups: Vec<u32> = members.iter().map(|&r| frames.source[r as usize]).collect();
+            let refs = backend.upload_points(&Points::from_vec(dim, data)?, &groups)?;
+            sets.push((set, members, refs));
+        }
+        Ok(FrameFit {
+            options,
+            frames,
+            scaler,
+            sets,
+        })
+    }
+
+    /// The set a frame searches: its class's when the fit has one for it, else all.
+    fn set_index(&self, wanted: FrameSet) -> usize {
+        self.sets
+            .iter()
+            .position(|(s, _, _)| *s == wanted)
+            .unwrap_or(0)
+    }
+
+    /// The finger motion of a take, `frames × joints` in the working layout, and per
+    /// segment the weighted share of each (phase, label) among its frames' neighbours.
+    /// `classes[s]` is the set segment `s` searches (with [`FrameRestrict::Type`]).
+    pub fn estimate(
+        &self,
+        backend: &B,
+        library: &Library,
+        take: &HandTake,
+        classes: Option<&[FrameSet]>,
+        exclude_source: Option<u32>,
+    ) -> Result<FrameEstimate, EngineError> {
+        let w = &take.wrist;
+        let n = w.positions.len();
+        let dim = self.frames.dim;
+        let mut features = window_features(&w.positions, &w.rotations, w.fps, &self.options.window);
+        self.scaler.apply(&mut features);
+        // Each frame's segment: the later one at a shared boundary.
+        let mut owner = vec![0usize; n];
+        for (s, seg) in take.segments.iter().enumerate() {
+            for o in owner.iter_mut().take(seg.end + 1).skip(seg.start) {
+                *o = s;
+            }
+        }
+        let mut by_set: Vec<Vec<usize>> = vec![Vec::new(); self.sets.len()];
+        for (t, &s) in owner.iter().enumerate() {
+            let set = classes.map_or(0, |c| self.set_index(c[s]));
+            by_set[set].push(t);
+        }
+        let joints = self.frames.layout.joints.len();
+        let mut rotations = vec![Quat::IDENTITY; n * joints];
+        let mut votes: Vec<Votes> = vec![Votes::default(); take.segments.len()];
+        let k = self.options.k.clamp(1, crate::engine::MAX_KNN_K);
+        for (set, frames) in by_set.iter().enumerate() {
+            if frames.is_empty() {
+                continue;
+            }
+            let (_, members, refs) = &self.sets[set];
+            let mut q = Vec::with_capacity(frames.len() * dim);
+            for &t in frames {
+                q.extend_from_slice(&features[t * dim..(t + 1) * dim]);
+            }
+            let queries = Points::from_vec(dim, q)?;
+            let exclude: Option<Vec<u32>> = exclude_source.map(|s| vec![s; frames.len()]);
+            let found = backend.knn(&queries, refs, k, exclude.as_deref())?;
+            for (&t, neighbours) in frames.iter().zip(found) {
+                let weighted: Vec<(usize, f32)> = neighbours
+                    .iter()
+                    .map(|nb| {
+                        (
+                            members[nb.index as usize] as usize,
+                            1.0 / (nb.distance.sqrt() + 1e-3),
+                        )
+                    })
+                    .collect();
+                average_pose(
+                    weighted.iter().map(|&(r, w)| (self.frames.pose(r), w)),
+                    joints,
+                    &mut rotations[t * joints..(t + 1) * joints],
+                );
+                let v = &mut votes[owner[t]];
+                for &(r, w) in &weighted {
+                    let s = &library.segments[self.frames.segment[r] as usize];
+                    v.add(s.phase, s.label, w);
+                }
+            }
+        }
+        let sigma = self.options.smoothing_s.max(0.0) * w.fps;
+        Ok(FrameEstimate {
+            rotations: smooth_rotations(&rotations, joints, sigma),
+            votes,
+        })
+    }
+}
+
+/// What the per-frame method gives a take.
+#[derive(Clone, Debug)]
+pub struct FrameEstimate {
+    /// `frames × joints` in the library's working layout for the hand.
+    pub rotations: Vec<Quat>,
+    /// Per segment, how its frames' neighbours voted.
+    pub votes: Vec<Votes>,
+}
+
+/// Weighted votes of neighbours for a phase and, among active ones, a gesture label.
+#[derive(Clone, Debug, Default)]
+pub struct Votes {
+    pub active: f32,
+    pub passive: f32,
+    pub labels: std::collections::BTreeMap<u32, f32>,
+}
+
+impl Votes {
+    fn add(&mut self, phase: Phase, label: Option<u32>, w: f32) {
+        match phase {
+            Phase::Active => {
+                self.active += w;
+                if let Some(l) = label {
+                    *self.labels.entry(l).or_default() += w;
+                }
+            }
+            Phase::Passive => self.passive += w,
+        }
+    }
+
+    /// The phase most of the weight voted for (active on a tie).
+    pub fn phase(&self) -> Phase {
+        if self.active >= self.passive {
+            Phase::Active
+        } else {
+            Phase::Passive
+        }
+    }
+
+    /// The label with the most weight among active neighbours (the lower on a tie).
+    pub fn label(&self) -> Option<u32> {
+        self.labels
+            .iter()
+            .fold(None, |best: Option<(u32, f32)>, (&l, &w)| match best {
+                Some((_, bw)) if bw >= w => best,
+                _ => Some((l, w)),
+            })
+            .map(|b| b.0)
     }
 }

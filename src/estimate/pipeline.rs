@@ -49,6 +49,9 @@
 //! # }
 //! ```
 use super::candidates::{adjacent_passives, contexts as contexts_of, Context, Group};
+use super::frames::{
+    FrameEstimate, FrameFit, FrameOptions, FrameRestrict, FrameSet, LibraryFrames,
+};
 use super::joerg::{self, JoergWeights};
 use super::model::{spread_sample, Decision, Model, ModelOptions};
 use super::retrieve::{
@@ -75,16 +78,25 @@ pub enum Method {
     Flat,
     /// The Jörg 2012 baseline (weighted multi-trajectory search, smoothed by DP).
     Joerg2012,
+    /// Per frame: the nearest library frames over a wrist-motion window, their finger
+    /// poses averaged (see [`super::frames`]).
+    Frames,
 }
 
 impl Method {
-    pub const ALL: [Method; 3] = [Method::Mousas, Method::Flat, Method::Joerg2012];
+    pub const ALL: [Method; 4] = [
+        Method::Mousas,
+        Method::Flat,
+        Method::Joerg2012,
+        Method::Frames,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             Method::Mousas => "mousas",
             Method::Flat => "flat",
             Method::Joerg2012 => "joerg2012",
+            Method::Frames => "frames",
         }
     }
 
@@ -106,6 +118,8 @@ pub struct EstimateOptions {
     pub joerg_fit_sample: usize,
     /// Weight of the wrist position in the retrieval DTW (0 = orientation only, Eq. 10).
     pub position_weight: f32,
+    /// The per-frame method's settings.
+    pub frames: FrameOptions,
 }
 
 impl Default for EstimateOptions {
@@ -117,6 +131,7 @@ impl Default for EstimateOptions {
             joerg_candidates: 10,
             joerg_fit_sample: 400,
             position_weight: 0.0,
+            frames: FrameOptions::default(),
         }
     }
 }
@@ -158,6 +173,16 @@ pub struct SegmentEstimate {
     pub retrieved: Vec<AlignedRetrieval>,
 }
 
+/// What was estimated for one take of one hand.
+#[derive(Clone, Debug, Default)]
+pub struct TakeEstimate {
+    pub segments: Vec<SegmentEstimate>,
+    /// The per-frame method: the take's finger motion, `frames × joints` local rotations in
+    /// the library's working layout for the hand ([`Library::working_layout`]). The segment
+    /// methods leave it to synthesis to assemble their retrievals.
+    pub fingers: Option<Vec<Quat>>,
+}
+
 /// One hand of a library resident on the backend: what every fit of that hand shares (its
 /// retrieval trajectories, the candidate groups' sets, the Jörg trajectory sets), uploaded
 /// once however many folds a cross-validation fits.
@@ -175,6 +200,8 @@ pub struct HandIndex<'a, B: Backend> {
     /// All-pairs distances of the Jörg kinds among the hand's segments (`n × n` each, row =
     /// query), when [`HandIndex::precompute_pairs`] computed them for many fits.
     joerg_pairs: OnceLock<[Vec<f32>; 4]>,
+    /// Every frame of the hand with its window features, per window shape used.
+    frames: Mutex<Vec<Arc<LibraryFrames>>>,
 }
 
 impl<'a, B: Backend> HandIndex<'a, B> {
@@ -200,6 +227,7 @@ impl<'a, B: Backend> HandIndex<'a, B> {
             groups: Mutex::new(BTreeMap::new()),
             joerg_sets: OnceLock::new(),
             joerg_pairs: OnceLock::new(),
+            frames: Mutex::new(Vec::new()),
         })
     }
 
@@ -279,6 +307,26 @@ impl<'a, B: Backend> HandIndex<'a, B> {
         Ok(self.joerg_sets.get_or_init(|| uploaded))
     }
 
+    /// Every frame of the hand's segments with its window features for `window`'s shape,
+    /// built on first use (and shared by every fit).
+    pub fn library_frames(
+        &self,
+        window: &super::frames::WindowOptions,
+    ) -> Result<Arc<LibraryFrames>, EstimateError> {
+        let shape = (window.half_width_s, window.samples_per_side);
+        let mut cache = self.frames.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(f) = cache.iter().find(|f| f.shape == shape) {
+            return Ok(Arc::clone(f));
+        }
+        let built = Arc::new(LibraryFrames::build(
+            self.library,
+            &self.all.members,
+            window,
+        )?);
+        cache.push(Arc::clone(&built));
+        Ok(built)
+    }
+
     /// Computes the all-pairs Jörg distances among every member once, so that the many fits
     /// of a cross-validation read their samples' matrices instead of warping them again.
     pub fn precompute_pairs(&self) -> Result<(), EstimateError> {
@@ -326,6 +374,8 @@ pub struct Estimator<'a, B: Backend> {
     excluded: Vec<u32>,
     pub model: Option<Model>,
     pub joerg: Option<JoergWeights>,
+    /// The per-frame method's scaling and reference sets.
+    pub frames: Option<FrameFit<B>>,
 }
 
 impl<'a, B: Backend> Estimator<'a, B> {
@@ -366,6 +416,7 @@ impl<'a, B: Backend> Estimator<'a, B> {
             excluded,
             model: None,
             joerg: None,
+            frames: None,
         };
         let (library, side) = (estimator.index.library, estimator.index.side);
         match options.method {
@@ -375,6 +426,21 @@ impl<'a, B: Backend> Estimator<'a, B> {
             }
             Method::Flat => {}
             Method::Joerg2012 => estimator.joerg = Some(estimator.fit_joerg()?),
+            Method::Frames => {
+                if options.frames.restrict == FrameRestrict::Type {
+                    let allowed = |i: usize| estimator.keeps(i as u32);
+                    estimator.model = Some(Model::fit(library, side, allowed, &options.model)?);
+                }
+                let frames = estimator.index.library_frames(&options.frames.window)?;
+                let backend = estimator.index.backend;
+                estimator.frames = Some(FrameFit::new(
+                    backend,
+                    library,
+                    frames,
+                    options.frames,
+                    |g| estimator.keeps(g),
+                )?);
+            }
         }
         Ok(estimator)
     }
@@ -422,7 +488,7 @@ impl<'a, B: Backend> Estimator<'a, B> {
         &self,
         take: &HandTake,
         features: &[SegmentFeatures],
-    ) -> Result<Vec<SegmentEstimate>, EstimateError> {
+    ) -> Result<TakeEstimate, EstimateError> {
         Ok(self
             .estimate_takes(&[(take, features)])?
             .pop()
@@ -436,7 +502,7 @@ impl<'a, B: Backend> Estimator<'a, B> {
     pub fn estimate_takes(
         &self,
         takes: &[TakeInput<'_>],
-    ) -> Result<Vec<Vec<SegmentEstimate>>, EstimateError> {
+    ) -> Result<Vec<TakeEstimate>, EstimateError> {
         Ok(estimate_folds(&[(self, takes)])?.pop().unwrap_or_default())
     }
 
@@ -466,7 +532,7 @@ struct Owner {
 /// options.
 pub fn estimate_folds<'a, B: Backend>(
     folds: &[(&Estimator<'a, B>, &[TakeInput<'_>])],
-) -> Result<Vec<Vec<Vec<SegmentEstimate>>>, EstimateError> {
+) -> Result<Vec<Vec<TakeEstimate>>, EstimateError> {
     let Some((first, _)) = folds.first() else {
         return Ok(Vec::new());
     };
@@ -508,6 +574,7 @@ pub fn estimate_folds<'a, B: Backend>(
         queries: &queries,
         k: options.blend.max(1),
     };
+    let mut per_frame: Vec<Option<FrameEstimate>> = vec![None; takes.len()];
     let (decisions, retrieved) = match options.method {
         Method::Mousas => search.mousas(&takes, &take_starts)?,
         Method::Flat => (vec![None; queries.len()], search.flat()?),
@@ -515,21 +582,29 @@ pub fn estimate_folds<'a, B: Backend>(
             vec![None; queries.len()],
             search.joerg(&takes, &take_starts)?,
         ),
+        Method::Frames => {
+            let (decisions, found) = search.frames(&takes, &take_starts)?;
+            per_frame = found.into_iter().map(Some).collect();
+            (decisions, vec![Vec::new(); queries.len()])
+        }
     };
     let aligned = align(index.backend, &index.all, &queries, &retrieved)?;
     let library = index.library;
-    let mut out: Vec<Vec<Vec<SegmentEstimate>>> = folds
+    let mut out: Vec<Vec<TakeEstimate>> = folds
         .iter()
         .map(|(_, t)| Vec::with_capacity(t.len()))
         .collect();
     let mut per_query = decisions.into_iter().zip(aligned);
     for (t, (take, _)) in takes.iter().enumerate() {
         let fold = owners[take_starts[t]].fold;
-        let estimates = take
+        let frame = per_frame[t].take();
+        let segments = take
             .segments
             .iter()
+            .enumerate()
             .zip(per_query.by_ref())
-            .map(|(s, (decision, retrieved))| {
+            .map(|((i, s), (decision, retrieved))| {
+                let votes = frame.as_ref().and_then(|f| f.votes.get(i));
                 let best = retrieved
                     .first()
                     .map(|r| &library.segments[r.segment as usize]);
@@ -537,12 +612,18 @@ pub fn estimate_folds<'a, B: Backend>(
                     .as_ref()
                     .map(|d| d.phase.phase)
                     .or(best.map(|b| b.phase))
+                    .or(votes.map(|v| v.phase()))
                     .unwrap_or(Phase::Passive);
                 let retrieved_type = best
                     .filter(|b| b.phase == Phase::Active)
-                    .and_then(|b| b.label);
-                let decided_type = decision.as_ref().and_then(|d| d.gesture.map(|g| g.label));
+                    .and_then(|b| b.label)
+                    .or(votes.and_then(|v| v.label()));
+                let decided_type = decision
+                    .as_ref()
+                    .and_then(|d| d.shortlist.first().copied().or(d.gesture.map(|g| g.label)));
                 let gesture = match phase {
+                    // With a decision the per-frame search stayed within its type.
+                    Phase::Active if frame.is_some() => decided_type.or(retrieved_type),
                     Phase::Active => retrieved_type.or(decided_type),
                     Phase::Passive => None,
                 };
@@ -556,7 +637,10 @@ pub fn estimate_folds<'a, B: Backend>(
                 }
             })
             .collect();
-        out[fold].push(estimates);
+        out[fold].push(TakeEstimate {
+            segments,
+            fingers: frame.map(|f| f.rotations),
+        });
     }
     Ok(out)
 }
@@ -659,6 +743,52 @@ impl<B: Backend> Search<'_, '_, B> {
             self.take_coherent_passives(&decisions, &contexts, &mut found)?;
         }
         Ok((decisions.into_iter().map(Some).collect(), found))
+    }
+
+    /// The per-frame method: each take by its fit's reference sets; with
+    /// [`FrameRestrict::Type`] every segment first decided by its fit's model, and its
+    /// frames searched within the class the decision names.
+    fn frames(
+        &self,
+        takes: &[TakeInput<'_>],
+        take_starts: &[usize],
+    ) -> Result<(Vec<Option<Decision>>, Vec<FrameEstimate>), EstimateError> {
+        let mut decisions = Vec::with_capacity(self.queries.len());
+        let mut out = Vec::with_capacity(takes.len());
+        for (t, (take, features)) in takes.iter().enumerate() {
+            let fit = self.fit(take_starts[t]);
+            let frames = fit
+                .frames
+                .as_ref()
+                .ok_or(super::model::ModelError::NoSegments {
+                    side: self.index.side,
+                })?;
+            let decided: Option<Vec<Decision>> = fit
+                .model
+                .as_ref()
+                .map(|m| features.iter().map(|f| m.decide(f)).collect());
+            let classes: Option<Vec<FrameSet>> = decided.as_ref().map(|ds| {
+                ds.iter()
+                    .map(|d| match (d.phase.phase, d.shortlist.first()) {
+                        (Phase::Active, Some(&t)) => FrameSet::Type(t),
+                        (Phase::Active, None) => FrameSet::All,
+                        (Phase::Passive, _) => FrameSet::Passive,
+                    })
+                    .collect()
+            });
+            out.push(frames.estimate(
+                self.index.backend,
+                self.index.library,
+                take,
+                classes.as_deref(),
+                None,
+            )?);
+            match decided {
+                Some(ds) => decisions.extend(ds.into_iter().map(Some)),
+                None => decisions.extend(take.segments.iter().map(|_| None)),
+            }
+        }
+        Ok((decisions, out))
     }
 
     /// Re-retrieves each passive segment next to a stroke from the library preparations or

@@ -57,7 +57,7 @@ pub fn cross_set<B: Backend>(
                     continue;
                 };
                 let features = take_features(backend, &[hand])?.remove(0);
-                for e in estimator.estimate(hand, &features)? {
+                for e in estimator.estimate(hand, &features)?.segments {
                     let overlap = |s: &crate::dataset::labels::SegmentLabel| {
                         e.end.min(s.end) as i64 - e.start.max(s.start) as i64
                     };

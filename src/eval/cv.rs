@@ -4,11 +4,12 @@
 //! ([`Library::hand_take`]), are estimated by [`estimate_folds`]; and the estimates are
 //! scored against the truth the library holds: phase, gesture type and finger motion.
 use crate::engine::{Backend, EngineError, Neighbor, Trajectories};
+use crate::estimate::frames::FrameRestrict;
 use crate::estimate::gesture_type::Scorer;
 use crate::estimate::joerg::JoergWeights;
 use crate::estimate::model::{PhaseChoice, PhaseClassifier, ScorerChoice};
 use crate::estimate::pipeline::{
-    estimate_folds, EstimateError, EstimateOptions, Estimator, HandIndex, Method, SegmentEstimate,
+    estimate_folds, EstimateError, EstimateOptions, Estimator, HandIndex, Method, TakeEstimate,
 };
 use crate::estimate::retrieve::{align, blended_fingers, AlignedRetrieval};
 use crate::estimate::stats::{angle_between, FeatureRow};
@@ -72,6 +73,8 @@ pub struct EvalOptions {
     /// How a held-out take's motion is put together (as `fmgpu synth` does): its finger
     /// motion is what is scored.
     pub synth: SynthOptions,
+    /// The method rows to run (by name, e.g. `mousas/auto`, `frames`); empty: all.
+    pub only: Vec<String>,
 }
 
 impl Default for EvalOptions {
@@ -91,6 +94,7 @@ impl Default for EvalOptions {
             block_s: 8.0,
             guard_s: 1.0,
             synth: SynthOptions::default(),
+            only: Vec::new(),
         }
     }
 }
@@ -371,6 +375,21 @@ fn variants(options: &EvalOptions) -> Vec<Variant> {
             is_default: base.method == method,
         });
     }
+    for restrict in [FrameRestrict::None, FrameRestrict::Type] {
+        let mut o = EstimateOptions {
+            method: Method::Frames,
+            ..base
+        };
+        o.frames.restrict = restrict;
+        out.push(Variant {
+            name: match restrict {
+                FrameRestrict::None => "frames".into(),
+                r => format!("frames/{}", r.name()),
+            },
+            options: o,
+            is_default: base.method == Method::Frames && base.frames.restrict == restrict,
+        });
+    }
     out
 }
 
@@ -388,7 +407,10 @@ pub fn cross_validate_with_progress<B: Backend>(
         confusion: vec![vec![0; library.labels.len()]; library.labels.len()],
         ..Default::default()
     };
-    let variants = variants(options);
+    let mut variants = variants(options);
+    if !options.only.is_empty() {
+        variants.retain(|v| options.only.contains(&v.name));
+    }
     let mut names: Vec<String> = variants.iter().map(|v| v.name.clone()).collect();
     names.push("rest-pose".into());
     names.push("mean-pose".into());
@@ -697,7 +719,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
         &self,
         fold: &Fold,
         estimator: &Estimator<'a, B>,
-        estimates: &[Vec<SegmentEstimate>],
+        estimates: &[TakeEstimate],
         variant: &Variant,
         tally: &mut Tally,
         report: &mut EvalReport,
@@ -738,7 +760,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             let joints = motion.layout.joints.len();
             for &p in scored {
                 let g = take.segments[p];
-                let e = &take_estimates[p];
+                let e = &take_estimates.segments[p];
                 let truth = &self.library.segments[g as usize];
                 let o = tally.outcome(g);
                 o.phase_ok = Some(e.phase == truth.phase);

@@ -102,13 +102,14 @@ pub enum SynthError {
     HandMap(#[from] HandMapError),
 }
 
-/// One hand's finger motion over a take of `frames` frames at `fps` from its segment
-/// estimates, in the library's working layout for that hand: the pieces assembled with the
-/// transitions `options` ask for. `synth` and `eval` both take a take's motion from here.
+/// One hand's finger motion over a take of `frames` frames at `fps` from its estimate, in
+/// the library's working layout for that hand: the per-frame method's motion as it is,
+/// else the segments' retrievals assembled with the transitions `options` ask for. `synth`
+/// and `eval` both take a take's motion from here.
 pub fn take_motion(
     library: &crate::library::Library,
     side: HandSide,
-    estimates: &[crate::estimate::pipeline::SegmentEstimate],
+    estimate: &crate::estimate::pipeline::TakeEstimate,
     frames: usize,
     fps: f32,
     options: &SynthOptions,
@@ -116,7 +117,25 @@ pub fn take_motion(
     let layout = library
         .working_layout(side)
         .ok_or(SynthError::NoLibraryHand(side))?;
-    let pieces: Vec<Piece> = estimates
+    if let Some(rotations) = &estimate.fingers {
+        if rotations.len() != frames * layout.joints.len() {
+            return Err(SynthError::RotationCount {
+                side,
+                expected: frames * layout.joints.len(),
+                found: rotations.len(),
+            });
+        }
+        return Ok(Assembly {
+            layout: layout.clone(),
+            frames,
+            rotations: rotations.clone(),
+            tracks: Vec::new(),
+            transitions: Vec::new(),
+            blend_frames: 0.0,
+        });
+    }
+    let pieces: Vec<Piece> = estimate
+        .segments
         .iter()
         .map(|e| Piece {
             start: e.start,
