@@ -2,7 +2,9 @@
 //! each give `Ok` or a typed error, never a panic or a hang, and whatever parses must satisfy
 //! the data model's invariants and survive a write → read trip unchanged.
 use fmgpu::bench_data::{random_motion, skeleton_51};
-use fmgpu::mocap::{bvh_to_string, parse_bvh, Bvh, BvhError, WriteOptions, MAX_DEPTH};
+use fmgpu::mocap::{
+    bvh_to_string, parse_bvh, parse_bvh_with, Bvh, BvhError, ReadOptions, WriteOptions, MAX_DEPTH,
+};
 use fmgpu::rng::Rng;
 use std::collections::{BTreeMap, HashSet};
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -248,11 +250,25 @@ fn run_one(stats: &mut Stats, case: &str, input: &[u8]) {
     let result = catch_unwind(AssertUnwindSafe(|| parse_bvh(input)));
     let took = started.elapsed();
     stats.slowest = stats.slowest.max(took);
+    // The lenient reading keeps the same invariants, and reads what the strict one reads
+    // exactly as it does.
+    let lenient = ReadOptions {
+        accept_frame_count: true,
+        ..ReadOptions::default()
+    };
+    let lenient_result = catch_unwind(AssertUnwindSafe(|| parse_bvh_with(input, &lenient)));
     let verdict = match &result {
         Err(_) => Err("panicked".to_string()),
         Ok(Ok(b)) => check_ok(b),
         Ok(Err(e)) => check_err(e, input),
     }
+    .and_then(|()| match (&result, &lenient_result) {
+        (_, Err(_)) => Err("panicked when lenient".to_string()),
+        (Ok(Ok(b)), Ok(Ok((l, w)))) if l == b && w.is_empty() => Ok(()),
+        (Ok(Ok(_)), Ok(_)) => Err("lenient reading differs from the strict one".to_string()),
+        (_, Ok(Ok((l, _)))) => check_ok(l).map_err(|e| format!("lenient: {e}")),
+        (_, Ok(Err(e))) => check_err(e, input).map_err(|e| format!("lenient: {e}")),
+    })
     .and_then(|()| {
         if took > PER_PARSE_LIMIT {
             Err(format!("took {took:?}"))

@@ -1,6 +1,9 @@
 //! The malformed-input suite: each broken file must give one typed error of the right kind at
 //! the right line (and column, counted by hand below), never a panic or a huge allocation.
-use fmgpu::mocap::{parse_bvh, read_bvh, BvhError, BvhErrorKind, BvhReadError, MAX_DEPTH};
+use fmgpu::mocap::{
+    parse_bvh, read_bvh, read_bvh_with, BvhError, BvhErrorKind, BvhReadError, FrameRate,
+    FrameRateError, ReadOptions, MAX_DEPTH,
+};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
@@ -422,6 +425,71 @@ fn read_bvh_names_the_file() {
         "{e}"
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn default_read_options_keep_the_strict_frame_count() {
+    let dir = std::env::temp_dir().join(format!("fmgpu-bvh-strict-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("short.bvh");
+    std::fs::write(&path, edit("Frames: 2", "Frames: 3")).unwrap();
+    let e = read_bvh_with(&path, &ReadOptions::default()).unwrap_err();
+    assert_eq!(
+        e.parse_error().map(|p| (p.kind, p.line)),
+        Some((FrameCountMismatch, 20))
+    );
+    assert_eq!(e.to_string(), read_bvh(&path).unwrap_err().to_string());
+    assert!(
+        e.to_string()
+            .starts_with(&format!("{}: line 20, column 18:", path.display())),
+        "{e}"
+    );
+    // The frame-rate override alone does not relax the count.
+    let options = ReadOptions {
+        fps: Some(FrameRate::new(15.0).unwrap()),
+        ..ReadOptions::default()
+    };
+    assert!(read_bvh_with(&path, &options).is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_frame_rate_overrides_are_refused_clearly() {
+    for bad in [
+        0.0,
+        -15.0,
+        10_000.5,
+        1e9,
+        f64::NAN,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ] {
+        let e = FrameRate::new(bad).unwrap_err();
+        assert!(matches!(e, FrameRateError::OutOfRange(_)), "{bad}: {e:?}");
+        assert!(
+            e.to_string().contains("above 0 and at most 10000 fps"),
+            "{bad}: {e}"
+        );
+    }
+    assert_eq!(
+        FrameRate::new(0.0).unwrap_err().to_string(),
+        "frame rate 0 fps is out of range: it must be finite, above 0 and at most 10000 fps"
+    );
+    for bad in ["", "fifteen", "15fps", "1/15"] {
+        assert_eq!(
+            bad.parse::<FrameRate>().unwrap_err(),
+            FrameRateError::NotANumber(bad.into())
+        );
+    }
+    assert!("NaN".parse::<FrameRate>().is_err());
+    assert!("-1".parse::<FrameRate>().is_err());
+    // The edges themselves are fine.
+    assert_eq!(FrameRate::new(10_000.0).unwrap().fps(), 10_000.0);
+    assert_eq!(
+        " 15 ".parse::<FrameRate>().unwrap().frame_time(),
+        1.0 / 15.0
+    );
+    assert_eq!(FrameRate::new(1e-3).unwrap().frame_time(), 1000.0);
 }
 
 // Per-thread live-byte accounting, so the test below sees only its own allocations while the

@@ -1,6 +1,9 @@
 //! The BVH reader on small hand-written files, one real-world quirk each, checking every
 //! parsed number against the text (exact: each literal is parsed as Rust parses an f32).
-use fmgpu::mocap::{parse_bvh, read_bvh, Bvh, BvhReadError, Channel, Joint};
+use fmgpu::mocap::{
+    parse_bvh, parse_bvh_with, read_bvh, read_bvh_with, Bvh, BvhReadError, BvhWarning,
+    BvhWarningKind, Channel, FrameRate, Joint, ReadOptions,
+};
 use glam::Vec3;
 
 use Channel::{Xposition, Xrotation, Yposition, Yrotation, Zposition, Zrotation};
@@ -445,5 +448,178 @@ fn read_bvh_reads_a_file_and_names_it_in_errors() {
     assert!(matches!(e, BvhReadError::Io { .. }));
     assert_eq!(e.path(), missing.as_path());
     assert!(e.to_string().contains("missing.bvh"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+fn lenient() -> ReadOptions {
+    ReadOptions {
+        accept_frame_count: true,
+        ..ReadOptions::default()
+    }
+}
+
+fn parse_with(text: &str, options: &ReadOptions) -> (Bvh, Vec<BvhWarning>) {
+    match parse_bvh_with(text.as_bytes(), options) {
+        Ok(r) => r,
+        Err(e) => panic!("{e}\n--- input ---\n{text}"),
+    }
+}
+
+#[test]
+fn lenient_frame_count_keeps_exactly_the_whole_frames_present() {
+    // Declares 5 frames; holds the 2 of TEXTBOOK and 7 values of a third (12 channels).
+    let text = TEXTBOOK.replace("Frames: 2", "Frames: 5") + "9 8 7 6 5 4 3\n";
+    assert!(parse_bvh(text.as_bytes()).is_err(), "strict stays an error");
+    let (b, warnings) = parse_with(&text, &lenient());
+    assert_eq!(b.motion.num_frames, 2);
+    assert_eq!(b.motion.values, TEXTBOOK_VALUES.to_vec());
+    assert_eq!(b.motion.frame_time, 0.033333, "the frame time is untouched");
+    assert_eq!(
+        warnings,
+        vec![BvhWarning {
+            line: 26,
+            kind: BvhWarningKind::FrameCount {
+                declared: 5,
+                values: 31,
+                channels_per_frame: 12,
+                kept: 2
+            }
+        }]
+    );
+    assert_eq!(
+        warnings[0].to_string(),
+        "line 26: 'Frames: 5' declares 5 frames, but the MOTION data holds 31 values at 12 \
+         channels per frame; kept the 2 whole frames and dropped the 7 values of a partial \
+         last frame"
+    );
+    // Whole frames only, fewer than declared: nothing dropped, and the message says so.
+    let (b, warnings) = parse_with(&TEXTBOOK.replace("Frames: 2", "Frames: 7669"), &lenient());
+    assert_eq!(b.motion.values, TEXTBOOK_VALUES.to_vec());
+    assert!(
+        warnings[0].to_string().ends_with("kept the 2 whole frames"),
+        "{}",
+        warnings[0]
+    );
+    // Less than one frame: a take of no frames, still with its skeleton.
+    let cut = TEXTBOOK.replace("Frames: 2", "Frames: 1");
+    let cut = &cut[..cut.find("1 2 3").unwrap()];
+    let (b, warnings) = parse_with(cut, &lenient());
+    assert_eq!((b.motion.num_frames, b.motion.values.len()), (0, 0));
+    assert_eq!(b.skeleton.joints.len(), 3);
+    assert!(matches!(
+        warnings[0].kind,
+        BvhWarningKind::FrameCount {
+            values: 6,
+            kept: 0,
+            ..
+        }
+    ));
+}
+
+#[test]
+fn lenient_frame_count_keeps_frames_beyond_the_declared_count() {
+    // Declares 1 frame and holds 2 whole frames and 5 values of a third.
+    let text = TEXTBOOK.replace("Frames: 2", "Frames: 1") + "1 1 1 1 1\n";
+    assert!(parse_bvh(text.as_bytes()).is_err(), "strict stays an error");
+    let (b, warnings) = parse_with(&text, &lenient());
+    assert_eq!(b.motion.num_frames, 2);
+    assert_eq!(b.motion.values, TEXTBOOK_VALUES.to_vec());
+    assert_eq!(
+        warnings[0].kind,
+        BvhWarningKind::FrameCount {
+            declared: 1,
+            values: 29,
+            channels_per_frame: 12,
+            kept: 2
+        }
+    );
+    // Exactly one whole frame more: kept, nothing dropped.
+    let extra = "0.5 -0.5 1 2 3 4 5 6 7 8 9 10\n";
+    let (b, _) = parse_with(&(TEXTBOOK.to_string() + extra), &lenient());
+    assert_eq!(b.motion.num_frames, 3);
+    let mut expected = TEXTBOOK_VALUES.to_vec();
+    expected.extend([0.5, -0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0]);
+    assert_eq!(b.motion.values, expected);
+    b.validate().expect("a consistent capture");
+}
+
+#[test]
+fn lenient_reading_of_a_well_formed_file_is_the_strict_one_without_warnings() {
+    let (b, warnings) = parse_with(TEXTBOOK, &lenient());
+    assert_eq!(b, parse(TEXTBOOK));
+    assert!(warnings.is_empty(), "{warnings:?}");
+    // Bad numbers stay errors: the option is about the count, not the contents.
+    let text = TEXTBOOK.replace("-164.35", "-164.3.5");
+    assert!(parse_bvh_with(text.as_bytes(), &lenient()).is_err());
+    // Without channels there are no frames to keep: values are an error still.
+    let still = "HIERARCHY\nROOT A\n{\nOFFSET 1 2 3\nCHANNELS 0\n}\n\
+                 MOTION\nFrames: 3\nFrame Time: 0.1\n";
+    let (b, warnings) = parse_with(still, &lenient());
+    assert_eq!((b.motion.num_frames, warnings.len()), (3, 0));
+    assert!(parse_bvh_with(format!("{still}1\n").as_bytes(), &lenient()).is_err());
+}
+
+#[test]
+fn frame_rate_override_replaces_the_frame_time_and_says_so() {
+    let options = ReadOptions {
+        fps: Some(FrameRate::new(15.0).unwrap()),
+        ..ReadOptions::default()
+    };
+    let (b, warnings) = parse_with(TEXTBOOK, &options);
+    assert_eq!(b.motion.frame_time, 1.0 / 15.0);
+    assert_eq!(b.motion.fps(), 15.0);
+    assert_eq!(b.motion.values, TEXTBOOK_VALUES.to_vec());
+    assert_eq!(
+        warnings,
+        vec![BvhWarning {
+            line: 27,
+            kind: BvhWarningKind::FrameTime {
+                declared: 0.033333,
+                used: 1.0 / 15.0
+            }
+        }]
+    );
+    assert_eq!(
+        warnings[0].to_string(),
+        "line 27: frame time 0.033333 s (30.0003 fps) replaced by 0.0666667 s (15 fps, as asked)"
+    );
+    // The rate the header already gives (to its printed digits): no warning.
+    let options = ReadOptions {
+        fps: Some(FrameRate::new(30.0).unwrap()),
+        ..ReadOptions::default()
+    };
+    let (b, warnings) = parse_with(TEXTBOOK, &options);
+    assert_eq!(b.motion.frame_time, 1.0 / 30.0);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    // Both options at once, as the BEAT exports need.
+    let options = ReadOptions {
+        accept_frame_count: true,
+        fps: Some("15".parse().unwrap()),
+    };
+    let text = TEXTBOOK.replace("Frames: 2", "Frames: 9");
+    let (b, warnings) = parse_with(&text, &options);
+    assert_eq!((b.motion.num_frames, b.motion.fps()), (2, 15.0));
+    assert_eq!(
+        warnings.iter().map(|w| w.line).collect::<Vec<_>>(),
+        [26, 27]
+    );
+}
+
+#[test]
+fn read_bvh_with_names_the_file_in_warnings() {
+    let dir = std::env::temp_dir().join(format!("fmgpu-bvh-read-with-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("cut.bvh");
+    std::fs::write(&path, TEXTBOOK.replace("Frames: 2", "Frames: 3")).unwrap();
+    assert!(read_bvh(&path).is_err());
+    let (b, warnings) = read_bvh_with(&path, &lenient()).unwrap();
+    assert_eq!(b.motion.values, TEXTBOOK_VALUES.to_vec());
+    assert_eq!(warnings.len(), 1);
+    assert_eq!(warnings[0].path, path);
+    let message = warnings[0].to_string();
+    assert!(
+        message.starts_with(&format!("{}: line 26: ", path.display())),
+        "{message}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

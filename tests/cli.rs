@@ -201,3 +201,99 @@ fn eval_reports_every_method_as_json() {
         ["or", "and", "sum", "printed", "gaussian", "pooled", "knn"]
     );
 }
+
+#[test]
+fn truncated_exports_read_with_accept_frame_count_and_fps() {
+    let dir = temp_dir("truncated");
+    // A generated clip as a truncated export writes it: the header still says 143 frames,
+    // the data stops halfway through frame 101.
+    let clip = std::fs::read_to_string(mini("gestures/ok_01.bvh")).unwrap();
+    let rows: Vec<&str> = clip.lines().collect();
+    let frames_line = rows.iter().position(|l| *l == "Frames: 143").unwrap();
+    let first = frames_line + 2;
+    let half: Vec<&str> = rows[first + 100].split(' ').collect();
+    let cut = format!(
+        "{}\n{}\n",
+        rows[..first + 100].join("\n"),
+        half[..half.len() / 2].join(" ")
+    );
+    let path = dir.join("cut.bvh");
+    std::fs::write(&path, cut).unwrap();
+    let p = path.to_string_lossy().into_owned();
+
+    // Strict by default: an error naming the file, the line and the option.
+    let o = fmgpu(&["inspect", &p]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains("cut.bvh") && t.contains("frame count mismatch"),
+        "{t}"
+    );
+    assert!(t.contains("--accept-frame-count"), "{t}");
+
+    // Accepted: the 100 whole frames, at the rate given; one warning each, naming the lines.
+    let o = fmgpu(&["inspect", "--accept-frame-count", "--fps", "15", &p]);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("100 frames at 15.000 fps (6.67 s)"), "{out}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning:")).collect();
+    assert_eq!(warnings.len(), 2, "{err}");
+    let frames_at = format!("cut.bvh: line {}: 'Frames: 143'", frames_line + 1);
+    assert!(warnings[0].contains(&frames_at), "{err}");
+    assert!(warnings[0].contains("kept the 100 whole frames"), "{err}");
+    assert!(
+        warnings[1].contains(&format!("line {}: frame time", frames_line + 2))
+            && warnings[1].contains("(15 fps, as asked)"),
+        "{err}"
+    );
+    // The JSON says the same.
+    let o = fmgpu(&[
+        "inspect",
+        &p,
+        "--json",
+        "--accept-frame-count",
+        "--fps",
+        "15",
+    ]);
+    let v: Value = serde_json::from_slice(&o.stdout).expect("inspect --json");
+    assert_eq!(v["frames"], 100);
+    assert_eq!(v["fps"], 15.0);
+
+    // A bad rate is refused before any file is read.
+    for bad in ["0", "-3", "20000", "NaN", "fast"] {
+        let o = fmgpu(&["inspect", &format!("--fps={bad}"), &p]);
+        assert!(!o.status.success(), "--fps {bad}");
+        assert!(text(&o).contains("--fps"), "{}", text(&o));
+    }
+    // index and segment read it the same way.
+    let o = fmgpu(&["--accept-frame-count", "segment", &p]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("cut.bvh right: 0-"));
+    assert_eq!(
+        String::from_utf8_lossy(&o.stderr)
+            .matches("warning:")
+            .count(),
+        1
+    );
+    let lib = dir.join("cut.fmlib");
+    let o = fmgpu(&[
+        "index",
+        &p,
+        "--label-regex",
+        "^([a-z]+)",
+        "-o",
+        &lib.to_string_lossy(),
+        "--accept-frame-count",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(
+        String::from_utf8_lossy(&o.stderr)
+            .matches("warning:")
+            .count(),
+        1,
+        "{}",
+        text(&o)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

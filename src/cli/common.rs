@@ -5,6 +5,7 @@ use clap::{Args, ValueEnum};
 use fmgpu::estimate::model::{ModelOptions, PassiveContext, PhaseChoice, ScorerChoice};
 use fmgpu::library::build::LabelSource;
 use fmgpu::mocap::hand::HandSide;
+use fmgpu::mocap::{read_bvh_with, Bvh, BvhErrorKind, ReadOptions, ReadWarning};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
@@ -80,6 +81,33 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Reads a BVH file under the global read options, printing what they let through; a
+/// frame-count error names the option that accepts it.
+pub fn read_input(path: &Path, read: &ReadOptions) -> anyhow::Result<Bvh> {
+    match read_bvh_with(path, read) {
+        Ok((bvh, warnings)) => {
+            print_read_warnings(&warnings);
+            Ok(bvh)
+        }
+        Err(e) => {
+            let count = e
+                .parse_error()
+                .is_some_and(|p| p.kind == BvhErrorKind::FrameCountMismatch);
+            if count && !read.accept_frame_count {
+                bail!("{e}\n  (--accept-frame-count reads the whole frames the file holds)");
+            }
+            Err(e.into())
+        }
+    }
+}
+
+/// One `warning:` line on stderr per warning (each file's own, so once per file).
+pub fn print_read_warnings(warnings: &[ReadWarning]) {
+    for w in warnings {
+        eprintln!("warning: {w}");
+    }
 }
 
 /// A progress bar on stderr for `total` files (hidden when stderr is not a terminal).

@@ -1,6 +1,6 @@
 //! `fmgpu estimate`: phase, gesture type and the retrieved library segment for every
 //! segment of an input's hands.
-use super::common::{HandArg, MethodArgs};
+use super::common::{read_input, HandArg, MethodArgs};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
@@ -8,7 +8,6 @@ use fmgpu::engine::Backend;
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
 use fmgpu::library::Library;
 use fmgpu::mocap::find_hands;
-use fmgpu::mocap::read_bvh;
 use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions};
 use fmgpu::motion::Phase;
 use serde::Serialize;
@@ -80,7 +79,7 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
     let library = Library::load(&args.library)?;
     let analysis: AnalysisOptions = serde_json::from_value(library.build.analysis.clone())
         .with_context(|| format!("{}: unreadable analysis settings", args.library.display()))?;
-    let bvh = read_bvh(&args.input)?;
+    let bvh = read_input(&args.input, &globals.read)?;
     let hands = find_hands(&bvh.skeleton, args.hand_map.as_deref())
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.input.display()))?;
     let backend = super::open_backend(globals.backend)?;

@@ -1,6 +1,8 @@
 //! `fmgpu eval`: leave-one-out cross-validation of the method and its baselines over a
 //! labelled set of captures.
-use super::common::{collect_inputs, progress_bar, HandArg, LabelArgs, MethodArgs};
+use super::common::{
+    collect_inputs, print_read_warnings, progress_bar, HandArg, LabelArgs, MethodArgs,
+};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
@@ -9,7 +11,7 @@ use fmgpu::engine::Backend;
 use fmgpu::estimate::model::PhaseChoice;
 use fmgpu::eval::cross_set::{cross_set, CrossSetRow, TestTake};
 use fmgpu::eval::{cross_validate_with_progress, CvMode, EvalOptions, EvalReport};
-use fmgpu::library::build::{analyse_file, build_library, BuildOptions};
+use fmgpu::library::build::{analyse_file_with_warnings, build_library, BuildOptions};
 use std::path::{Path, PathBuf};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -66,12 +68,14 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     let build = BuildOptions {
         hand_map: args.hand_map.clone(),
         sides: args.hand.sides(),
+        read: globals.read,
         ..Default::default()
     };
     let bar = progress_bar(inputs.len(), "reading");
     let (library, report) = build_library(&backend, &inputs, &labels, &build, &|_, _| bar.inc(1))
         .context("computing segment features")?;
     bar.finish_and_clear();
+    print_read_warnings(&report.read_warnings);
     for (_, why) in &report.failed {
         eprintln!("skipped {why}");
     }
@@ -102,7 +106,7 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
     if let Some(truth) = &args.truth {
-        let rows = cross_set_report(&backend, &library, &args.test, truth, &options)?;
+        let rows = cross_set_report(&backend, &library, &args.test, truth, &options, &build)?;
         result.cross_set = Some(rows);
     }
     if args.json {
@@ -138,14 +142,11 @@ fn cross_set_report<B: fmgpu::engine::Backend>(
     inputs: &[PathBuf],
     truth: &Path,
     options: &EvalOptions,
+    build: &BuildOptions,
 ) -> anyhow::Result<Vec<CrossSetRow>> {
     let manifest = Manifest::load(truth).with_context(|| format!("reading {}", truth.display()))?;
     let files = collect_inputs(inputs)?;
     let dir = truth.parent().unwrap_or(Path::new(""));
-    let build = BuildOptions {
-        sides: options.sides.clone(),
-        ..Default::default()
-    };
     let mut takes = Vec::new();
     for path in &files {
         let rel = path.strip_prefix(dir).unwrap_or(path);
@@ -154,11 +155,14 @@ fn cross_set_report<B: fmgpu::engine::Backend>(
             eprintln!("skipped {}: not in {}", path.display(), truth.display());
             continue;
         };
-        match analyse_file(path, &build) {
-            Ok(hands) => takes.push(TestTake {
-                hands,
-                truth: labels,
-            }),
+        match analyse_file_with_warnings(path, build) {
+            Ok((hands, warnings)) => {
+                print_read_warnings(&warnings);
+                takes.push(TestTake {
+                    hands,
+                    truth: labels,
+                })
+            }
             Err(why) => eprintln!("skipped {why}"),
         }
     }

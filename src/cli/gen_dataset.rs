@@ -1,5 +1,6 @@
 //! `fmgpu gen-dataset`: writes a procedural labelled gesture dataset (BVH files plus
 //! labels.json and labels.csv), deterministic for a seed; see `fmgpu::dataset`.
+use super::Globals;
 use anyhow::Context;
 use clap::Args;
 use fmgpu::dataset::{take_list, write_dataset, DatasetConfig};
@@ -25,20 +26,21 @@ pub struct GenDatasetArgs {
     /// Free-form takes (20-28 s each), cycling conversation, debate, directions.
     #[arg(long, default_value_t = DatasetConfig::default().freeform)]
     freeform: usize,
-    /// Frames per second of every file.
-    #[arg(long, default_value_t = DatasetConfig::default().fps)]
-    fps: f64,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
 }
 
-pub fn run(args: GenDatasetArgs) -> anyhow::Result<()> {
+pub fn run(globals: &Globals, args: GenDatasetArgs) -> anyhow::Result<()> {
     let config = DatasetConfig {
         seed: args.seed,
         reps: args.reps,
         freeform: args.freeform,
-        fps: args.fps,
+        // `--fps` is global: the rate files are read at, and the rate these are written at.
+        fps: globals
+            .read
+            .fps
+            .map_or(DatasetConfig::default().fps, |r| r.fps()),
     };
     let total = take_list(&config).len() as u64;
     let bar = if args.quiet {

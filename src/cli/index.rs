@@ -1,5 +1,5 @@
 //! `fmgpu index`: builds a motion library from labelled captures with finger motion.
-use super::common::{collect_inputs, progress_bar, HandArg, LabelArgs};
+use super::common::{collect_inputs, print_read_warnings, progress_bar, HandArg, LabelArgs};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
@@ -42,6 +42,7 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
     let mut options = BuildOptions {
         hand_map: args.hand_map.clone(),
         sides: args.hand.sides(),
+        read: globals.read,
         ..Default::default()
     };
     options.analysis.wrist.normalize_scale = !args.no_scale_normalize;
@@ -49,6 +50,7 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
     let (library, report) = build_library(&backend, &inputs, &labels, &options, &|_, _| bar.inc(1))
         .context("computing segment features")?;
     bar.finish_and_clear();
+    print_read_warnings(&report.read_warnings);
     for (_, why) in &report.failed {
         eprintln!("skipped {why}");
     }

@@ -1,8 +1,9 @@
 //! `fmgpu inspect`: what a BVH file holds — joints and channels, frames and rate, and the
 //! hands fmgpu finds in it.
+use super::common::read_input;
+use super::Globals;
 use clap::Args;
-use fmgpu::mocap::find_hands;
-use fmgpu::mocap::{read_bvh, Hands};
+use fmgpu::mocap::{find_hands, Hands};
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -43,8 +44,8 @@ struct InspectOut {
     hand_error: Option<String>,
 }
 
-pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
-    let bvh = read_bvh(&args.file)?;
+pub fn run(globals: &Globals, args: &InspectArgs) -> anyhow::Result<()> {
+    let bvh = read_input(&args.file, &globals.read)?;
     let (hands, hand_error) = match find_hands(&bvh.skeleton, args.hand_map.as_deref()) {
         Ok(h) => (Some(h), None),
         Err(e) => (None, Some(e.to_string())),

@@ -15,6 +15,7 @@ mod segment;
 use clap::{Parser, Subcommand};
 use fmgpu::engine::{AnyBackend, BackendChoice};
 use fmgpu::gpu::GpuOptions;
+use fmgpu::mocap::{FrameRate, ReadOptions};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -22,7 +23,7 @@ use std::process::ExitCode;
     name = "fmgpu",
     version,
     about = "Finger motion estimation and synthesis from wrist motion",
-    after_help = "Examples:\n  fmgpu inspect take.bvh\n  fmgpu index datasets_mini/gestures --labels datasets_mini/labels.csv -o gestures.fmlib\n  fmgpu estimate take.bvh --library gestures.fmlib\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu info --json"
+    after_help = "Examples:\n  fmgpu inspect take.bvh\n  fmgpu --accept-frame-count --fps 15 inspect truncated_export.bvh\n  fmgpu index datasets_mini/gestures --labels datasets_mini/labels.csv -o gestures.fmlib\n  fmgpu estimate take.bvh --library gestures.fmlib\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu info --json"
 )]
 struct Cli {
     /// Compute backend: `auto` takes any GPU adapter (lavapipe included) and falls back to
@@ -35,6 +36,16 @@ struct Cli {
         value_name = "auto|gpu|cpu"
     )]
     backend: BackendChoice,
+    /// Read BVH files whose MOTION data holds more or fewer frames than their `Frames:` line
+    /// declares (truncated or mis-written exports): keep every whole frame present, drop a
+    /// partial last frame, and warn on stderr. Without it such a file is an error.
+    #[arg(long, global = true)]
+    accept_frame_count: bool,
+    /// Frame rate of the BVH files, frames per second (0 < N ≤ 10000): replaces the
+    /// `Frame Time:` of every file read, with a warning where it differs (for exports whose
+    /// header is wrong); `gen-dataset` writes its files at it (default 60).
+    #[arg(long, global = true, value_name = "N")]
+    fps: Option<FrameRate>,
     #[command(subcommand)]
     command: Command,
 }
@@ -42,6 +53,8 @@ struct Cli {
 /// Options every subcommand can read.
 pub struct Globals {
     pub backend: BackendChoice,
+    /// How every BVH file is read (`--accept-frame-count`, `--fps`).
+    pub read: ReadOptions,
 }
 
 #[derive(Subcommand)]
@@ -97,14 +110,18 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let globals = Globals {
         backend: cli.backend,
+        read: ReadOptions {
+            accept_frame_count: cli.accept_frame_count,
+            fps: cli.fps,
+        },
     };
     let result: anyhow::Result<()> = match cli.command {
-        Command::Inspect(args) => inspect::run(&args),
-        Command::Segment(args) => segment::run(&args),
+        Command::Inspect(args) => inspect::run(&globals, &args),
+        Command::Segment(args) => segment::run(&globals, &args),
         Command::Index(args) => index::run(&globals, &args),
         Command::Estimate(args) => estimate::run(&globals, &args),
         Command::Eval(args) => eval::run(&globals, &args),
-        Command::GenDataset(args) => gen_dataset::run(args),
+        Command::GenDataset(args) => gen_dataset::run(&globals, args),
         Command::Info(args) => info::run(&globals, &args),
         Command::Bench(args) => bench::run(&globals, args),
     };

@@ -1,11 +1,12 @@
 //! `fmgpu segment`: how a take is cut at its wrist-speed maxima, per hand; with a labels
 //! manifest, how well the cuts agree with the designed ones.
-use super::common::{collect_inputs, HandArg};
+use super::common::{collect_inputs, read_input, HandArg};
+use super::Globals;
 use anyhow::Context;
 use clap::Args;
 use fmgpu::dataset::labels::Manifest;
 use fmgpu::eval::segmentation::{match_cuts, SegmentationScore};
-use fmgpu::mocap::{find_hands, read_bvh};
+use fmgpu::mocap::find_hands;
 use fmgpu::motion::analysis::{analyze_hand, AnalysisOptions};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -57,7 +58,7 @@ struct Report {
     score: Option<SegmentationScore>,
 }
 
-pub fn run(args: &SegmentArgs) -> anyhow::Result<()> {
+pub fn run(globals: &Globals, args: &SegmentArgs) -> anyhow::Result<()> {
     let inputs = collect_inputs(&args.inputs)?;
     let manifest = match &args.truth {
         Some(p) => Some(Manifest::load(p).with_context(|| format!("reading {}", p.display()))?),
@@ -73,10 +74,10 @@ pub fn run(args: &SegmentArgs) -> anyhow::Result<()> {
         score: manifest.as_ref().map(|_| SegmentationScore::default()),
     };
     for path in &inputs {
-        let bvh = match read_bvh(path) {
+        let bvh = match read_input(path, &globals.read) {
             Ok(b) => b,
             Err(e) => {
-                eprintln!("skipped {e}");
+                eprintln!("skipped {e:#}");
                 continue;
             }
         };

@@ -5,7 +5,7 @@
 use super::{BuildInfo, Library};
 use crate::engine::{Backend, EngineError};
 use crate::mocap::hand::{find_hands, HandSide};
-use crate::mocap::{read_bvh, Bvh};
+use crate::mocap::{read_bvh_with, Bvh, ReadOptions, ReadWarning};
 use crate::motion::analysis::{analyze_hand, take_features, AnalysisOptions, HandTake};
 use rayon::prelude::*;
 use regex::Regex;
@@ -135,6 +135,8 @@ pub struct BuildOptions {
     pub hand_map: Option<PathBuf>,
     /// Hands to index (both when empty).
     pub sides: Vec<HandSide>,
+    /// How the input files are read.
+    pub read: ReadOptions,
 }
 
 /// What happened to each input.
@@ -146,6 +148,8 @@ pub struct BuildReport {
     /// Inputs (and hands) indexed without finger joints: their segments are skipped.
     pub hands_without_fingers: Vec<(PathBuf, HandSide)>,
     pub unlabelled: Vec<PathBuf>,
+    /// What `BuildOptions::read` let through, per input.
+    pub read_warnings: Vec<ReadWarning>,
 }
 
 /// One input file's hands, analysed.
@@ -155,10 +159,18 @@ pub struct AnalysedTake {
     pub hands: Vec<HandTake>,
 }
 
-/// Reads and analyses one input file.
+/// Reads and analyses one input file (warnings from `options.read` dropped).
 pub fn analyse_file(path: &Path, options: &BuildOptions) -> Result<Vec<HandTake>, String> {
-    let bvh = read_bvh(path).map_err(|e| e.to_string())?;
-    analyse_bvh(&bvh, path, options)
+    analyse_file_with_warnings(path, options).map(|(hands, _)| hands)
+}
+
+/// [`analyse_file`], with what `options.read` let through.
+pub fn analyse_file_with_warnings(
+    path: &Path,
+    options: &BuildOptions,
+) -> Result<(Vec<HandTake>, Vec<ReadWarning>), String> {
+    let (bvh, warnings) = read_bvh_with(path, &options.read).map_err(|e| e.to_string())?;
+    Ok((analyse_bvh(&bvh, path, options)?, warnings))
 }
 
 /// Analyses the hands of a take already in memory (a generated one, say); `name` only
@@ -188,14 +200,15 @@ pub fn build_library<B: Backend>(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<(Library, BuildReport), EngineError> {
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let analysed: Vec<Result<AnalysedTake, (PathBuf, String)>> = inputs
+    type Analysed = Result<(AnalysedTake, Vec<ReadWarning>), (PathBuf, String)>;
+    let analysed: Vec<Analysed> = inputs
         .par_iter()
         .map(|path| {
-            let r = analyse_file(path, options)
-                .map(|hands| AnalysedTake {
-                    path: path.clone(),
-                    label: labels.label_for(path),
-                    hands,
+            let r = analyse_file_with_warnings(path, options)
+                .map(|(hands, warnings)| {
+                    let label = labels.label_for(path);
+                    let path = path.clone();
+                    (AnalysedTake { path, label, hands }, warnings)
                 })
                 .map_err(|e| (path.clone(), e));
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
@@ -207,7 +220,10 @@ pub fn build_library<B: Backend>(
     let mut takes = Vec::new();
     for a in analysed {
         match a {
-            Ok(t) => takes.push(t),
+            Ok((t, warnings)) => {
+                takes.push(t);
+                report.read_warnings.extend(warnings);
+            }
             Err(f) => report.failed.push(f),
         }
     }

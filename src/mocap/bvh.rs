@@ -125,24 +125,209 @@ impl BvhReadError {
     }
 }
 
-/// Reads and parses the BVH file at `path`.
+/// A frame rate given by the user in place of a file's `Frame Time:`; finite, above 0 and
+/// at most [`FrameRate::MAX`] by construction.
+#[derive(Clone, Copy, Debug, PartialEq, PartialOrd)]
+pub struct FrameRate(f64);
+
+/// A frame rate that [`FrameRate::new`] refuses.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum FrameRateError {
+    #[error("frame rate {0:?} is not a number (frames per second, e.g. 30)")]
+    NotANumber(String),
+    #[error(
+        "frame rate {0} fps is out of range: it must be finite, above 0 and at most {max} fps",
+        max = FrameRate::MAX
+    )]
+    OutOfRange(f64),
+}
+
+impl FrameRate {
+    /// The highest rate accepted: above any capture system's, so a larger number is a typo
+    /// (a frame time given where a rate was meant, or an extra digit).
+    pub const MAX: f64 = 10_000.0;
+
+    pub fn new(fps: f64) -> Result<FrameRate, FrameRateError> {
+        if fps.is_finite() && fps > 0.0 && fps <= Self::MAX {
+            Ok(FrameRate(fps))
+        } else {
+            Err(FrameRateError::OutOfRange(fps))
+        }
+    }
+
+    /// Frames per second.
+    pub fn fps(self) -> f64 {
+        self.0
+    }
+
+    /// Seconds per frame.
+    pub fn frame_time(self) -> f64 {
+        1.0 / self.0
+    }
+}
+
+impl std::str::FromStr for FrameRate {
+    type Err = FrameRateError;
+
+    fn from_str(s: &str) -> Result<FrameRate, FrameRateError> {
+        let fps: f64 = s
+            .trim()
+            .parse()
+            .map_err(|_| FrameRateError::NotANumber(s.to_string()))?;
+        FrameRate::new(fps)
+    }
+}
+
+/// How [`read_bvh_with`] treats what real exporters get wrong. The default is strict, the
+/// behaviour of [`read_bvh`].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ReadOptions {
+    /// Accept MOTION data whose frame count disagrees with `Frames:` (a truncated export,
+    /// or a header written before the take was cut): keep every whole frame present, drop a
+    /// trailing partial frame, and warn ([`BvhWarningKind::FrameCount`]). Off: an error.
+    pub accept_frame_count: bool,
+    /// Replaces the file's `Frame Time:` (warning when it differs from the file's).
+    pub fps: Option<FrameRate>,
+}
+
+/// Something [`parse_bvh_with`] accepted only because its [`ReadOptions`] asked it to.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BvhWarning {
+    /// 1-based line of the header entry it concerns (`Frames:` or `Frame Time:`).
+    pub line: usize,
+    pub kind: BvhWarningKind,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum BvhWarningKind {
+    /// `Frames:` disagrees with the MOTION data; `kept` whole frames were kept and the
+    /// `values − kept × channels_per_frame` values of a partial frame at the end dropped.
+    FrameCount {
+        declared: usize,
+        values: usize,
+        channels_per_frame: usize,
+        kept: usize,
+    },
+    /// The file's frame time (seconds) was replaced by the override's.
+    FrameTime { declared: f64, used: f64 },
+}
+
+impl std::fmt::Display for BvhWarning {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let line = self.line;
+        match self.kind {
+            BvhWarningKind::FrameCount {
+                declared,
+                values,
+                channels_per_frame,
+                kept,
+            } => {
+                let dropped = values - kept * channels_per_frame;
+                write!(
+                    f,
+                    "line {line}: 'Frames: {declared}' declares {declared} frames, but the \
+                     MOTION data holds {values} values at {channels_per_frame} channels per \
+                     frame; kept the {kept} whole frames"
+                )?;
+                if dropped > 0 {
+                    write!(
+                        f,
+                        " and dropped the {dropped} values of a partial last frame"
+                    )?;
+                }
+                Ok(())
+            }
+            BvhWarningKind::FrameTime { declared, used } => {
+                let rate = |t: f64| {
+                    if t > 0.0 {
+                        format!("{} fps", round_sig(1.0 / t))
+                    } else {
+                        "no rate".into()
+                    }
+                };
+                write!(
+                    f,
+                    "line {line}: frame time {declared} s ({}) replaced by {} s ({}, as asked)",
+                    rate(declared),
+                    round_sig(used),
+                    rate(used)
+                )
+            }
+        }
+    }
+}
+
+/// `x` to six significant digits, without trailing zeros (a rate or time for a message).
+fn round_sig(x: f64) -> String {
+    if !x.is_normal() {
+        return x.to_string();
+    }
+    let digits = 5 - x.abs().log10().floor() as i64;
+    let text = format!("{:.*}", digits.clamp(0, 12) as usize, x);
+    if text.contains('.') {
+        text.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        text
+    }
+}
+
+/// A [`BvhWarning`] naming the file, from [`read_bvh_with`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReadWarning {
+    pub path: PathBuf,
+    pub warning: BvhWarning,
+}
+
+impl std::fmt::Display for ReadWarning {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.path.display(), self.warning)
+    }
+}
+
+/// Reads and parses the BVH file at `path`, strictly.
 pub fn read_bvh(path: &Path) -> Result<Bvh, BvhReadError> {
+    read_bvh_with(path, &ReadOptions::default()).map(|(bvh, _)| bvh)
+}
+
+/// Reads and parses the BVH file at `path` under `options`; the warnings say what the
+/// options let through (none under the default options).
+pub fn read_bvh_with(
+    path: &Path,
+    options: &ReadOptions,
+) -> Result<(Bvh, Vec<ReadWarning>), BvhReadError> {
     let bytes = std::fs::read(path).map_err(|source| BvhReadError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    parse_bvh(&bytes).map_err(|source| BvhReadError::Parse {
-        path: path.to_path_buf(),
-        source,
-    })
+    let (bvh, warnings) =
+        parse_bvh_with(&bytes, options).map_err(|source| BvhReadError::Parse {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    let warnings = warnings
+        .into_iter()
+        .map(|warning| ReadWarning {
+            path: path.to_path_buf(),
+            warning,
+        })
+        .collect();
+    Ok((bvh, warnings))
 }
 
 /// Parses BVH text. Line breaks may be LF, CRLF or lone CR; a UTF-8 BOM is skipped; keywords
 /// and channel names match in any case; several ROOTs are accepted; the MOTION values are read
 /// as one stream of numbers, so where lines break does not matter.
 pub fn parse_bvh(bytes: &[u8]) -> Result<Bvh, BvhError> {
+    parse_bvh_with(bytes, &ReadOptions::default()).map(|(bvh, _)| bvh)
+}
+
+/// [`parse_bvh`] under `options`, with a warning for each thing they let through.
+pub fn parse_bvh_with(
+    bytes: &[u8],
+    options: &ReadOptions,
+) -> Result<(Bvh, Vec<BvhWarning>), BvhError> {
     let start = if bytes.starts_with(BOM) { BOM.len() } else { 0 };
-    Parser {
+    let mut parser = Parser {
         src: bytes,
         lex: Lexer {
             src: bytes,
@@ -151,8 +336,11 @@ pub fn parse_bvh(bytes: &[u8]) -> Result<Bvh, BvhError> {
         joints: Vec::new(),
         names: HashMap::new(),
         channels: 0,
-    }
-    .parse()
+        options: *options,
+        warnings: Vec::new(),
+    };
+    let bvh = parser.parse()?;
+    Ok((bvh, parser.warnings))
 }
 
 const BOM: &[u8] = b"\xEF\xBB\xBF";
@@ -442,6 +630,8 @@ struct Parser<'a> {
     names: HashMap<&'a [u8], usize>,
     /// Channels declared so far: the next joint's `first_channel`.
     channels: usize,
+    options: ReadOptions,
+    warnings: Vec<BvhWarning>,
 }
 
 impl<'a> Parser<'a> {
@@ -471,7 +661,7 @@ impl<'a> Parser<'a> {
         self.error(kind, at, Some(expected.into()), Some(show(token)))
     }
 
-    fn parse(mut self) -> Result<Bvh, BvhError> {
+    fn parse(&mut self) -> Result<Bvh, BvhError> {
         match self.lex.next() {
             Some(t) if t.is("HIERARCHY") => {}
             other => {
@@ -505,7 +695,7 @@ impl<'a> Parser<'a> {
         let motion = self.parse_motion()?;
         Ok(Bvh {
             skeleton: Skeleton {
-                joints: self.joints,
+                joints: std::mem::take(&mut self.joints),
             },
             motion,
         })
@@ -861,16 +1051,47 @@ impl<'a> Parser<'a> {
             }
         };
         let per_frame = self.channels;
-        let values = self.parse_values(num_frames, per_frame, frames_token, time_token.end())?;
+        let mut values =
+            self.parse_values(num_frames, per_frame, frames_token, time_token.end())?;
+        // Only the lenient reading gets here with a count other than the declared one.
+        let mut kept = num_frames;
+        if values.len() as u128 != num_frames as u128 * per_frame as u128 {
+            kept = values.len() / per_frame.max(1);
+            self.warnings.push(BvhWarning {
+                line: line_col(self.src, frames_token.start).0,
+                kind: BvhWarningKind::FrameCount {
+                    declared: num_frames,
+                    values: values.len(),
+                    channels_per_frame: per_frame,
+                    kept,
+                },
+            });
+            values.truncate(kept * per_frame);
+        }
+        let mut used_time = frame_time;
+        if let Some(rate) = self.options.fps {
+            used_time = rate.frame_time();
+            // A header that already says the rate (to its printed digits) is no news.
+            if (frame_time * rate.fps() - 1.0).abs() > 1e-4 {
+                self.warnings.push(BvhWarning {
+                    line: line_col(self.src, time_token.start).0,
+                    kind: BvhWarningKind::FrameTime {
+                        declared: frame_time,
+                        used: used_time,
+                    },
+                });
+            }
+        }
         Ok(Motion {
-            frame_time,
-            num_frames,
+            frame_time: used_time,
+            num_frames: kept,
             channels_per_frame: per_frame,
             values,
         })
     }
 
-    /// The MOTION data: exactly frames × channels finite numbers, separated by any whitespace.
+    /// The MOTION data: exactly frames × channels finite numbers, separated by any whitespace
+    /// (with `accept_frame_count` and at least one channel, any number of them).
     fn parse_values(
         &mut self,
         frames: usize,
@@ -886,6 +1107,7 @@ impl<'a> Parser<'a> {
         let room = (src.len().saturating_sub(pos) / 2 + 1) as u128;
         let mut values = Vec::with_capacity(wanted.min(room) as usize);
         let mut last_end = header_end;
+        let lenient = self.options.accept_frame_count && per_frame > 0;
         loop {
             while pos < src.len() && is_space(src[pos]) {
                 pos += 1;
@@ -898,7 +1120,7 @@ impl<'a> Parser<'a> {
                 pos += 1;
             }
             let text = &src[start..pos];
-            if values.len() as u128 == wanted {
+            if values.len() as u128 == wanted && !lenient {
                 return Err(self.too_many_values(frames, per_frame, frames_token, start, text));
             }
             match parse_f32(text) {
@@ -925,7 +1147,7 @@ impl<'a> Parser<'a> {
             }
             last_end = pos;
         }
-        if values.len() as u128 != wanted {
+        if values.len() as u128 != wanted && !lenient {
             let n = values.len();
             let found = match n.checked_div(per_frame) {
                 Some(whole) => format!(

@@ -7,7 +7,10 @@ pub mod hand;
 pub mod skeleton;
 pub mod units;
 
-pub use bvh::{parse_bvh, read_bvh, BvhError, BvhErrorKind, BvhReadError, MAX_DEPTH};
+pub use bvh::{
+    parse_bvh, parse_bvh_with, read_bvh, read_bvh_with, BvhError, BvhErrorKind, BvhReadError,
+    BvhWarning, BvhWarningKind, FrameRate, FrameRateError, ReadOptions, ReadWarning, MAX_DEPTH,
+};
 pub use bvh_write::{bvh_to_string, write_bvh, WriteOptions};
 pub use fk::{
     euler_to_quat, global_pose, global_poses, local_transform, quat_to_euler, EulerOrder, FkError,
