@@ -1,8 +1,10 @@
 //! `fmgpu strip-fingers`: a body-only copy of a take (its finger joints removed), to try
 //! synthesis on a capture whose real fingers are known.
+use super::common::read_input;
+use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
-use fmgpu::mocap::{find_hands, read_bvh, remove_subtrees, write_bvh, WriteOptions};
+use fmgpu::mocap::{find_hands, remove_subtrees, write_bvh, WriteOptions};
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -23,8 +25,8 @@ pub struct StripFingersArgs {
     hand_map: Option<PathBuf>,
 }
 
-pub fn run(args: &StripFingersArgs) -> anyhow::Result<()> {
-    let bvh = read_bvh(&args.input)?;
+pub fn run(globals: &Globals, args: &StripFingersArgs) -> anyhow::Result<()> {
+    let bvh = read_input(&args.input, &globals.read)?;
     let hands = find_hands(&bvh.skeleton, args.hand_map.as_deref())
         .with_context(|| format!("{}", args.input.display()))?;
     // The joints right below each wrist that belong to its hand; everything under them goes.

@@ -2,7 +2,7 @@
 //! against a library, assembles the finger motion with transitions, retargets it onto the
 //! input's rig (adding finger joints to a hand-less one) and writes the BVH; optionally a
 //! JSON report per input.
-use super::common::{collect_inputs, progress_bar, HandArg, MethodArgs, SynthArgs};
+use super::common::{collect_inputs, progress_bar, read_input, HandArg, MethodArgs, SynthArgs};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
@@ -11,7 +11,7 @@ use fmgpu::estimate::pipeline::{Estimator, Method, SegmentEstimate, TakeEstimate
 use fmgpu::estimate::stats::{angle_between, mean_quat};
 use fmgpu::library::Library;
 use fmgpu::mocap::hand::HandSide;
-use fmgpu::mocap::{find_hands, read_bvh, write_bvh, Bvh, Hands, WriteOptions};
+use fmgpu::mocap::{find_hands, write_bvh, Bvh, Hands, ReadOptions, WriteOptions};
 use fmgpu::motion::analysis::{analyze_hand, take_features, HandTake};
 use fmgpu::motion::fingers::{finger_rotations, HandLayout};
 use fmgpu::motion::retarget::Retarget;
@@ -230,7 +230,7 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
     for chunk in (0..jobs.len()).collect::<Vec<_>>().chunks(16) {
         let mut inputs = Vec::new();
         for &j in chunk {
-            match read_input(&jobs[j].input, args, &library, &estimators) {
+            match read_take(&jobs[j].input, &globals.read, args, &library, &estimators) {
                 Ok((bvh, hands, takes)) => inputs.push(Input {
                     job: j,
                     bvh,
@@ -248,6 +248,7 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
         for (input, per_hand) in inputs.iter().zip(estimates) {
             let job = &jobs[input.job];
             match finish(
+                &globals.read,
                 args,
                 &library,
                 &estimators,
@@ -291,13 +292,14 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
 use std::io::Write as _;
 
 /// Reads an input and analyses the hands there are estimators for.
-fn read_input(
+fn read_take(
     path: &Path,
+    read: &ReadOptions,
     args: &SynthCliArgs,
     library: &Library,
     estimators: &[Estimator<'_, impl Backend>],
 ) -> anyhow::Result<(Bvh, Hands, Vec<HandTake>)> {
-    let bvh = read_bvh(path)?;
+    let bvh = read_input(path, read)?;
     let hands = find_hands(&bvh.skeleton, args.hand_map.as_deref())?;
     let mut takes = Vec::new();
     for e in estimators {
@@ -352,6 +354,7 @@ fn estimate_inputs<B: Backend>(
 /// Assembles, writes and reports one input.
 #[allow(clippy::too_many_arguments)]
 fn finish<B: Backend>(
+    read: &ReadOptions,
     args: &SynthCliArgs,
     library: &Library,
     estimators: &[Estimator<'_, B>],
@@ -384,7 +387,7 @@ fn finish<B: Backend>(
         .with_context(|| format!("writing {}", job.output.display()))?;
 
     let truth = match &args.truth {
-        Some(p) => Some(read_bvh(p)?),
+        Some(p) => Some(read_input(p, read)?),
         None => None,
     };
     let mut hands = Vec::new();

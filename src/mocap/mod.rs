@@ -8,7 +8,10 @@ pub mod hand;
 pub mod skeleton;
 pub mod units;
 
-pub use bvh::{parse_bvh, read_bvh, BvhError, BvhErrorKind, BvhReadError};
+pub use bvh::{
+    parse_bvh, parse_bvh_with, read_bvh, read_bvh_with, BvhError, BvhErrorKind, BvhReadError,
+    BvhWarning, BvhWarningKind, FrameRate, FrameRateError, ReadOptions, ReadWarning,
+};
 pub use bvh_write::{bvh_to_string, write_bvh, WriteOptions};
 pub use edit::{insert_subtree, remove_subtrees, NewJoint};
 pub use fk::{
