@@ -2,7 +2,7 @@
 //! and walks the references in masks of [`SUB`], four distances at a time, marking those
 //! that come before the heap's root and then offering the marked ones in order to the
 //! shader's max-heap (same arithmetic, same (distance, index) order, same sift), so both
-//! backends keep the same heaps; [`merge_best`](crate::engine::merge_best) turns a heap into the sorted answer.
+//! backends keep the same heaps; [`merge_best`] turns a heap into the sorted answer.
 use rayon::prelude::*;
 
 use crate::engine::{

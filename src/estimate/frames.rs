@@ -456,11 +456,21 @@ pub struct LibraryFrames {
     pub layout: HandLayout,
     /// `rows × layout.joints.len()`.
     pub fingers: Vec<Quat>,
+    /// Per source take: its first row and the take frame that row holds (a take's rows are
+    /// consecutive and in frame order).
+    pub takes: std::collections::BTreeMap<u32, (usize, u32)>,
 }
 
 impl LibraryFrames {
     pub fn rows(&self) -> usize {
         self.segment.len()
+    }
+
+    /// The row holding frame `frame` of take `source`.
+    pub fn row_of(&self, source: u32, frame: u32) -> Option<usize> {
+        let &(first, first_frame) = self.takes.get(&source)?;
+        let r = first + frame.checked_sub(first_frame)? as usize;
+        (r < self.rows() && self.source[r] == source).then_some(r)
     }
 
     /// The finger pose of row `r`.
@@ -495,6 +505,7 @@ impl LibraryFrames {
             source: Vec::new(),
             layout,
             fingers: Vec::new(),
+            takes: Default::default(),
         };
         let mut sources: Vec<u32> = members
             .iter()
@@ -514,6 +525,7 @@ impl LibraryFrames {
             };
             let w = &take.take.wrist;
             let features = window_features(&w.positions, &w.rotations, w.fps, window);
+            out.takes.insert(source, (out.rows(), take.origin));
             let last = segments.len() - 1;
             for (i, (&g, s)) in segments.iter().zip(&take.take.segments).enumerate() {
                 let seg = &library.segments[g as usize];
@@ -623,17 +635,18 @@ impl<B: Backend> FrameFit<B> {
             .unwrap_or(0)
     }
 
-    /// The finger motion of a take, `frames × joints` in the working layout, and per
-    /// segment the weighted share of each (phase, label) among its frames' neighbours.
-    /// `classes[s]` is the set segment `s` searches (with [`FrameRestrict::Type`]).
-    pub fn estimate(
+    /// The `k` nearest reference frames (rows of `frames`, squared distances) of every
+    /// frame of a take. `classes[s]` is the set segment `s` searches (with
+    /// [`FrameRestrict::Type`]); `exclude_source` leaves one source take out (tuning holds
+    /// each library take out of its own search).
+    pub fn neighbours(
         &self,
         backend: &B,
-        library: &Library,
         take: &HandTake,
         classes: Option<&[FrameSet]>,
         exclude_source: Option<u32>,
-    ) -> Result<FrameEstimate, EngineError> {
+        k: usize,
+    ) -> Result<FrameNeighbours, EngineError> {
         let w = &take.wrist;
         let n = w.positions.len();
         let dim = self.frames.dim;
@@ -651,10 +664,8 @@ impl<B: Backend> FrameFit<B> {
             let set = classes.map_or(0, |c| self.set_index(c[s]));
             by_set[set].push(t);
         }
-        let joints = self.frames.layout.joints.len();
-        let mut rotations = vec![Quat::IDENTITY; n * joints];
-        let mut votes: Vec<Votes> = vec![Votes::default(); take.segments.len()];
-        let k = self.options.k.clamp(1, crate::engine::MAX_KNN_K);
+        let k = k.clamp(1, crate::engine::MAX_KNN_K);
+        let mut found: Vec<Vec<(u32, f32)>> = vec![Vec::new(); n];
         for (set, frames) in by_set.iter().enumerate() {
             if frames.is_empty() {
                 continue;
@@ -666,35 +677,88 @@ impl<B: Backend> FrameFit<B> {
             }
             let queries = Points::from_vec(dim, q)?;
             let exclude: Option<Vec<u32>> = exclude_source.map(|s| vec![s; frames.len()]);
-            let found = backend.knn(&queries, refs, k, exclude.as_deref())?;
-            for (&t, neighbours) in frames.iter().zip(found) {
-                let weighted: Vec<(usize, f32)> = neighbours
+            for (&t, row) in
+                frames
                     .iter()
-                    .map(|nb| {
-                        (
-                            members[nb.index as usize] as usize,
-                            1.0 / (nb.distance.sqrt() + 1e-3),
-                        )
-                    })
+                    .zip(backend.knn(&queries, refs, k, exclude.as_deref())?)
+            {
+                found[t] = row
+                    .iter()
+                    .map(|nb| (members[nb.index as usize], nb.distance))
                     .collect();
-                average_pose(
-                    weighted.iter().map(|&(r, w)| (self.frames.pose(r), w)),
-                    joints,
-                    &mut rotations[t * joints..(t + 1) * joints],
-                );
-                let v = &mut votes[owner[t]];
-                for &(r, w) in &weighted {
-                    let s = &library.segments[self.frames.segment[r] as usize];
-                    v.add(s.phase, s.label, w);
-                }
             }
         }
-        let sigma = self.options.smoothing_s.max(0.0) * w.fps;
+        Ok(FrameNeighbours {
+            owner,
+            found,
+            fps: w.fps,
+        })
+    }
+
+    /// The finger motion the first `k` neighbours of every frame give (averaged, weighted
+    /// by inverse distance, then smoothed over `smoothing_s`), `frames × joints` in the
+    /// working layout.
+    pub fn poses(&self, neighbours: &FrameNeighbours, k: usize, smoothing_s: f32) -> Vec<Quat> {
+        let joints = self.frames.layout.joints.len();
+        let n = neighbours.found.len();
+        let mut rotations = vec![Quat::IDENTITY; n * joints];
+        for (t, row) in neighbours.found.iter().enumerate() {
+            average_pose(
+                row.iter()
+                    .take(k.max(1))
+                    .map(|&(r, d)| (self.frames.pose(r as usize), inverse_distance(d))),
+                joints,
+                &mut rotations[t * joints..(t + 1) * joints],
+            );
+        }
+        smooth_rotations(&rotations, joints, smoothing_s.max(0.0) * neighbours.fps)
+    }
+
+    /// Per segment, how its frames' first `k` neighbours voted for phase and label.
+    pub fn votes(&self, library: &Library, neighbours: &FrameNeighbours, k: usize) -> Vec<Votes> {
+        let segments = neighbours.owner.iter().copied().max().map_or(0, |m| m + 1);
+        let mut votes = vec![Votes::default(); segments];
+        for (t, row) in neighbours.found.iter().enumerate() {
+            for &(r, d) in row.iter().take(k.max(1)) {
+                let s = &library.segments[self.frames.segment[r as usize] as usize];
+                votes[neighbours.owner[t]].add(s.phase, s.label, inverse_distance(d));
+            }
+        }
+        votes
+    }
+
+    /// The finger motion of a take with this fit's own settings, and its segments' votes.
+    pub fn estimate(
+        &self,
+        backend: &B,
+        library: &Library,
+        take: &HandTake,
+        classes: Option<&[FrameSet]>,
+    ) -> Result<FrameEstimate, EngineError> {
+        let k = self.options.k;
+        let neighbours = self.neighbours(backend, take, classes, None, k)?;
+        let mut votes = self.votes(library, &neighbours, k);
+        votes.resize(take.segments.len(), Votes::default());
         Ok(FrameEstimate {
-            rotations: smooth_rotations(&rotations, joints, sigma),
+            rotations: self.poses(&neighbours, k, self.options.smoothing_s),
             votes,
         })
     }
+}
+
+/// A neighbour's weight in the average: the inverse of its (unsquared) distance.
+fn inverse_distance(squared: f32) -> f32 {
+    1.0 / (squared.max(0.0).sqrt() + 1e-3)
+}
+
+/// Every frame's nearest library frames, found once and read with several `k`.
+#[derive(Clone, Debug)]
+pub struct FrameNeighbours {
+    /// The segment each frame belongs to.
+    pub owner: Vec<usize>,
+    /// Per frame, (row of the library frames, squared distance), nearest first.
+    pub found: Vec<Vec<(u32, f32)>>,
+    pub fps: f32,
 }
 
 /// What the per-frame method gives a take.

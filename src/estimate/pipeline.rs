@@ -781,7 +781,6 @@ impl<B: Backend> Search<'_, '_, B> {
                 self.index.library,
                 take,
                 classes.as_deref(),
-                None,
             )?);
             match decided {
                 Some(ds) => decisions.extend(ds.into_iter().map(Some)),
