@@ -13,7 +13,7 @@
 //! and writes the result to /tmp/fmgpu-synth-zeggs.bvh; every run also writes the stripped
 //! and re-synthesised conversation take to /tmp/fmgpu-synth-conversation.bvh.
 use fmgpu::cpu::CpuBackend;
-use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, SegmentEstimate};
+use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method, SegmentEstimate};
 use fmgpu::estimate::stats::angle_between;
 use fmgpu::library::build::{analyse_file, build_library, BuildOptions, LabelSource};
 use fmgpu::library::Library;
@@ -389,9 +389,14 @@ fn main() -> Result<(), Error> {
     let mini = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets_mini");
     let lib = library(&mini)?;
     let backend = CpuBackend::new();
+    // The paper's segment method: its retrievals and transitions are what this sweeps.
+    let options = EstimateOptions {
+        method: Method::Mousas,
+        ..EstimateOptions::default()
+    };
     let mut cases = Vec::new();
     for side in HandSide::ALL {
-        let estimator = Estimator::new(&backend, &lib, side, EstimateOptions::default())?;
+        let estimator = Estimator::new(&backend, &lib, side, options)?;
         for take in ["conversation_01", "debate_01", "directions_01"] {
             let path = mini.join(format!("freeform/{take}.bvh"));
             let hand = analyse_file(&path, &BuildOptions::default())?
@@ -408,7 +413,7 @@ fn main() -> Result<(), Error> {
     }
     let estimators: Vec<Estimator<'_, CpuBackend>> = HandSide::ALL
         .iter()
-        .map(|&side| Estimator::new(&backend, &lib, side, EstimateOptions::default()))
+        .map(|&side| Estimator::new(&backend, &lib, side, options))
         .collect::<Result<_, _>>()?;
     let args: Vec<String> = std::env::args().collect();
     if let Some(k) = args.iter().position(|a| a == "zeggs") {

@@ -54,6 +54,33 @@ fn index_then_estimate_a_free_form_take() {
         "{}",
         text(&o)
     );
+    // The per-frame method was tuned on the library, both hands.
+    assert_eq!(
+        text(&o).matches("tuned the per-frame method").count(),
+        2,
+        "{}",
+        text(&o)
+    );
+
+    // The default (per-frame) method reads the stored tuning: no tuning at estimate time.
+    let o = fmgpu(&[
+        "estimate",
+        &mini("freeform/conversation_01.bvh"),
+        "--library",
+        &lib_s,
+        "--hand",
+        "right",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(!text(&o).contains("tuning it now"), "{}", text(&o));
+    let v: Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v[0]["method"], "frames");
+    let segs = v[0]["segments"].as_array().expect("segments");
+    assert!(segs.len() >= 5, "{} segments", segs.len());
+    assert!(segs
+        .iter()
+        .all(|s| matches!(s["phase"].as_str(), Some("active" | "passive"))));
 
     let o = fmgpu(&[
         "estimate",
@@ -62,6 +89,8 @@ fn index_then_estimate_a_free_form_take() {
         &lib_s,
         "--hand",
         "right",
+        "--method",
+        "mousas",
         "--json",
     ]);
     assert!(o.status.success(), "{}", text(&o));
@@ -282,9 +311,10 @@ fn synth_gives_a_body_only_take_its_fingers_back() {
         got < mean,
         "synthesised {got}° vs the library's mean pose {mean}°"
     );
+    // The default per-frame method has no segment boundaries to blend across.
     assert!(right["transitions"]
         .as_array()
-        .is_some_and(|t| !t.is_empty()));
+        .is_some_and(|t| t.is_empty()));
 
     // Several inputs to a folder; a broken file among them is skipped, the rest written.
     let inputs = dir.join("inputs");

@@ -273,7 +273,11 @@ fn trained_on_gestures_the_default_phase_carries_to_free_form_takes() {
             }
         })
         .collect();
-    let default = EstimateOptions::default();
+    // The paper's method, whose phase decision this is about.
+    let default = EstimateOptions {
+        method: Method::Mousas,
+        ..EstimateOptions::default()
+    };
     let printed = PhaseChoice::parse("or").expect("or");
     let rows = cross_set(
         &CpuBackend::new(),
@@ -450,6 +454,9 @@ fn held_out_file_case(position_weight: f32) {
             scorers: vec![ScorerChoice::Auto],
             oracle: false,
             details: true,
+            only: ["mousas/auto", "flat", "joerg2012"]
+                .map(String::from)
+                .to_vec(),
             ..EvalOptions::default()
         },
     )

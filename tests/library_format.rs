@@ -57,6 +57,19 @@ fn sample_library(n: usize, seed: u64) -> Library {
             },
             ..Default::default()
         },
+        frame_tuning: vec![fmgpu::estimate::tune::FrameTuning {
+            side: HandSide::Right,
+            chosen: fmgpu::estimate::frames::FrameOptions {
+                k: 4,
+                smoothing_s: 0.1,
+                ..Default::default()
+            },
+            held_out: fmgpu::estimate::tune::HeldOut::Block,
+            units: 3,
+            frames: 900,
+            mean_pose_deg: 12.5,
+            trials: Vec::new(),
+        }],
     });
     let sources = [lib.intern_source("a.bvh"), lib.intern_source("dir/b.bvh")];
     let labels = [lib.intern_label("ok"), lib.intern_label("wipe")];

@@ -3,7 +3,7 @@
 //! transitions, given hands and written; read back, its fingers are nearer the take's true
 //! fingers than the library's mean hand pose, and move.
 use fmgpu::cpu::CpuBackend;
-use fmgpu::estimate::pipeline::{EstimateOptions, Estimator};
+use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
 use fmgpu::estimate::stats::{angle_between, mean_quat};
 use fmgpu::library::build::{build_library, BuildOptions, LabelSource};
 use fmgpu::mocap::{
@@ -50,7 +50,12 @@ fn a_stripped_free_form_take_gets_fingers_nearer_the_truth_than_the_mean_pose() 
     let features = take_features(&backend, &[&take])
         .expect("features")
         .remove(0);
-    let estimator = Estimator::new(&backend, &lib, side, EstimateOptions::default()).expect("fit");
+    // The paper's segment method: its retrievals are what assembly lays out.
+    let options = EstimateOptions {
+        method: Method::Mousas,
+        ..EstimateOptions::default()
+    };
+    let estimator = Estimator::new(&backend, &lib, side, options).expect("fit");
     let estimates = estimator
         .estimate(&take, &features)
         .expect("estimate")

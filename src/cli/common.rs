@@ -3,9 +3,9 @@
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use fmgpu::estimate::candidates::PassiveContext;
-use fmgpu::estimate::frames::{FrameOptions, FrameRestrict, WindowOptions};
+use fmgpu::estimate::frames::{Confidence, FrameOptions, FrameRestrict, WindowOptions};
 use fmgpu::estimate::model::{ModelOptions, PhaseChoice, ScorerChoice};
-use fmgpu::estimate::pipeline::{EstimateOptions, Method};
+use fmgpu::estimate::pipeline::{EstimateOptions, FrameTune, Method};
 use fmgpu::library::build::LabelSource;
 use fmgpu::mocap::hand::HandSide;
 use fmgpu::mocap::{read_bvh_with, Bvh, BvhErrorKind, ReadOptions, ReadWarning};
@@ -153,25 +153,47 @@ pub struct MethodArgs {
     /// orientation only, as Eq. 10).
     #[arg(long, default_value_t = 0.0)]
     pub position_weight: f32,
-    /// Per-frame method: library frames averaged per input frame.
-    #[arg(long, default_value_t = FrameOptions::default().k as u64, value_parser = clap::value_parser!(u64).range(1..=64))]
-    pub frames_k: u64,
-    /// Per-frame method: the wrist-motion window reaches this far before and after a frame.
-    #[arg(long, default_value_t = FrameOptions::default().window.half_width_s, value_name = "SECONDS")]
-    pub frames_window_s: f32,
-    /// Per-frame method: weights of wrist position, orientation and velocity, `P,O,V`.
+    /// Per-frame method: where the window, weights, k and smoothing come from: stored (the
+    /// choice `fmgpu index` tuned on the library; tuned now if it has none), now (tune on
+    /// the library now) or off (the values below). Giving any of --frames-k,
+    /// --frames-window-s, --frames-weights, --frames-smoothing-s turns tuning off.
+    #[arg(long, default_value = "stored", value_parser = parse_frame_tune)]
+    pub frames_tune: FrameTune,
+    /// Per-frame method: library frames averaged per input frame [untuned: 8].
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub frames_k: Option<u64>,
+    /// Per-frame method: the wrist-motion window reaches this far before and after a frame
+    /// [untuned: 0.5].
+    #[arg(long, value_name = "SECONDS")]
+    pub frames_window_s: Option<f32>,
+    /// Per-frame method: weights of wrist position, orientation and velocity, `P,O,V`
+    /// [untuned: 1,1,0.5].
     #[arg(long, value_delimiter = ',', num_args = 1, value_name = "P,O,V")]
     pub frames_weights: Vec<f32>,
-    /// Per-frame method: σ of the temporal smoothing of the estimated poses.
-    #[arg(long, default_value_t = FrameOptions::default().smoothing_s, value_name = "SECONDS")]
-    pub frames_smoothing_s: f32,
+    /// Per-frame method: σ of the temporal smoothing of the estimated poses [untuned: 0.05].
+    #[arg(long, value_name = "SECONDS")]
+    pub frames_smoothing_s: Option<f32>,
     /// Per-frame method: none (neighbours from any library frame) or type (from the frames
     /// of the segment's estimated phase and gesture type: the paper's hierarchy per frame).
     #[arg(long, default_value = "none", value_parser = parse_restrict)]
     pub frames_restrict: FrameRestrict,
+    /// Per-frame method: a frame whose nearest library frame is NEAR times the typical
+    /// held-out distance or closer keeps its neighbours' pose; from there to FAR times it is
+    /// drawn to the library's mean pose (a gesture the library lacks). `0,0`: off.
+    #[arg(long, value_delimiter = ',', num_args = 1, value_name = "NEAR,FAR")]
+    pub frames_confidence: Vec<f32>,
     /// Per-frame method: every n-th library frame is a reference.
     #[arg(long, default_value_t = FrameOptions::default().stride)]
     pub frames_stride: usize,
+}
+
+fn parse_frame_tune(s: &str) -> Result<FrameTune, String> {
+    match s {
+        "stored" => Ok(FrameTune::Stored),
+        "now" => Ok(FrameTune::Now),
+        "off" => Ok(FrameTune::Off),
+        _ => Err(format!("unknown tuning {s:?}: stored, now or off")),
+    }
 }
 
 fn parse_restrict(s: &str) -> Result<FrameRestrict, String> {
@@ -191,19 +213,18 @@ impl MethodArgs {
             [p, o, v] if [p, o, v].iter().all(|w| w.is_finite() && **w >= 0.0) => [*p, *o, *v],
             w => bail!("--frames-weights {w:?}: expected three non-negative weights P,O,V"),
         };
-        if !(self.frames_window_s.is_finite() && (0.0..=5.0).contains(&self.frames_window_s)) {
-            bail!(
-                "--frames-window-s {}: expected 0 to 5 seconds",
-                self.frames_window_s
-            );
+        let window_s = self.frames_window_s.unwrap_or(d.window.half_width_s);
+        if !(window_s.is_finite() && (0.0..=5.0).contains(&window_s)) {
+            bail!("--frames-window-s {window_s}: expected 0 to 5 seconds");
         }
-        if !(self.frames_smoothing_s.is_finite() && (0.0..=2.0).contains(&self.frames_smoothing_s))
-        {
-            bail!(
-                "--frames-smoothing-s {}: expected 0 to 2 seconds",
-                self.frames_smoothing_s
-            );
+        let smoothing_s = self.frames_smoothing_s.unwrap_or(d.smoothing_s);
+        if !(smoothing_s.is_finite() && (0.0..=2.0).contains(&smoothing_s)) {
+            bail!("--frames-smoothing-s {smoothing_s}: expected 0 to 2 seconds");
         }
+        let fixed = self.frames_k.is_some()
+            || self.frames_window_s.is_some()
+            || !self.frames_weights.is_empty()
+            || self.frames_smoothing_s.is_some();
         Ok(EstimateOptions {
             method,
             blend: self.blend.max(1),
@@ -211,16 +232,31 @@ impl MethodArgs {
             model: self.model_options(),
             frames: FrameOptions {
                 window: WindowOptions {
-                    half_width_s: self.frames_window_s,
+                    half_width_s: window_s,
                     samples_per_side: d.window.samples_per_side,
                     position_weight: weights[0],
                     orientation_weight: weights[1],
                     velocity_weight: weights[2],
                 },
-                k: self.frames_k as usize,
-                smoothing_s: self.frames_smoothing_s,
+                k: self.frames_k.map_or(d.k, |k| k as usize),
+                smoothing_s,
                 restrict: self.frames_restrict,
                 stride: self.frames_stride.max(1),
+                confidence: match self.frames_confidence.as_slice() {
+                    [] => d.confidence,
+                    [near, far] if near.is_finite() && far.is_finite() && near >= &0.0 => {
+                        Confidence {
+                            near: *near,
+                            far: *far,
+                        }
+                    }
+                    c => bail!("--frames-confidence {c:?}: expected NEAR,FAR (e.g. 1.5,3)"),
+                },
+            },
+            frames_tune: if fixed {
+                FrameTune::Off
+            } else {
+                self.frames_tune
             },
             ..EstimateOptions::default()
         })
@@ -308,4 +344,56 @@ impl SynthArgs {
             ..SynthOptions::default()
         })
     }
+}
+
+/// One hand's tuning: what was chosen and how it did on the held-out frames.
+pub fn print_tuning(t: &fmgpu::estimate::tune::FrameTuning) {
+    let held_out = match t.held_out {
+        fmgpu::estimate::tune::HeldOut::Take => "takes",
+        fmgpu::estimate::tune::HeldOut::Block => "blocks",
+    };
+    match t.chosen_trial() {
+        Some(best) => println!(
+            "tuned the per-frame method ({} hand, {} held-out {held_out}, {} frames): {}: \
+             {:.2}° (mean pose {:.2}°), speed ratio {:.2}",
+            t.side.name(),
+            t.units,
+            t.frames,
+            t.describe_choice(),
+            best.error_deg,
+            t.mean_pose_deg,
+            best.speed_ratio
+        ),
+        None => println!(
+            "per-frame method ({} hand): too little to hold out for tuning; defaults kept",
+            t.side.name()
+        ),
+    }
+}
+
+/// Fits `options` on one hand of `library` (read from `path`), saying so when the
+/// per-frame method had to be tuned now because the library stores no tuning for the hand.
+pub fn fit_estimator<'a, B: fmgpu::engine::Backend>(
+    backend: &'a B,
+    library: &'a fmgpu::library::Library,
+    path: &Path,
+    side: fmgpu::mocap::HandSide,
+    options: EstimateOptions,
+) -> anyhow::Result<fmgpu::estimate::pipeline::Estimator<'a, B>> {
+    let stored = library.build.frame_tuning.iter().any(|t| t.side == side);
+    if options.method == Method::Frames && options.frames_tune == FrameTune::Stored && !stored {
+        eprintln!(
+            "note: {} stores no per-frame tuning for the {side} hand (built with --no-tune or \
+             by an older fmgpu); tuning it now (fmgpu index stores it)",
+            path.display()
+        );
+    }
+    let estimator = fmgpu::estimate::pipeline::Estimator::new(backend, library, side, options)
+        .with_context(|| format!("fitting the {side}-hand library"))?;
+    if options.frames_tune == FrameTune::Now || !stored {
+        if let Some(t) = &estimator.tuning {
+            print_tuning(t);
+        }
+    }
+    Ok(estimator)
 }

@@ -1,11 +1,11 @@
 //! `fmgpu estimate`: phase, gesture type and the retrieved library segment for every
 //! segment of an input's hands.
-use super::common::{read_input, HandArg, MethodArgs};
+use super::common::{fit_estimator, read_input, HandArg, MethodArgs};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
 use fmgpu::engine::Backend;
-use fmgpu::estimate::pipeline::{Estimator, Method};
+use fmgpu::estimate::pipeline::Method;
 use fmgpu::library::Library;
 use fmgpu::mocap::find_hands;
 use fmgpu::motion::analysis::{analyze_hand, take_features};
@@ -25,8 +25,10 @@ pub struct EstimateArgs {
     library: PathBuf,
     #[arg(long, value_enum, default_value = "both")]
     hand: HandArg,
-    /// mousas (the paper), flat (retrieval over the whole library), joerg2012 (baseline).
-    #[arg(long, default_value = "mousas", value_parser = parse_method)]
+    /// frames (per-frame nearest library frames over wrist-motion windows, tuned on the
+    /// library: the default), mousas (the paper), flat (retrieval over the whole library),
+    /// joerg2012 (baseline).
+    #[arg(long, default_value = "frames", value_parser = parse_method)]
     method: Method,
     #[command(flatten)]
     method_args: MethodArgs,
@@ -72,6 +74,8 @@ struct HandOut {
     hand: &'static str,
     method: &'static str,
     scorer: Option<&'static str>,
+    /// The per-frame method's settings (tuned on the library, or as given).
+    frames: Option<String>,
     segments: Vec<SegmentOut>,
 }
 
@@ -94,8 +98,7 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
         let take = analyze_hand(&bvh, map, &analysis)
             .with_context(|| format!("{}", args.input.display()))?;
         let features = take_features(&backend, &[&take])?.remove(0);
-        let estimator = Estimator::new(&backend, &library, side, options)
-            .with_context(|| format!("fitting the {side}-hand library"))?;
+        let estimator = fit_estimator(&backend, &library, &args.library, side, options)?;
         let estimates = estimator.estimate(&take, &features)?;
         let segments = estimates
             .segments
@@ -109,7 +112,8 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
                 SegmentOut {
                     start: e.start,
                     end: e.end,
-                    phase: d.map(|_| e.phase.name()),
+                    // The per-frame method's phase is its neighbours' vote.
+                    phase: (d.is_some() || args.method == Method::Frames).then(|| e.phase.name()),
                     phase_margin: d.map(|d| d.phase.margin),
                     gesture: e.gesture.and_then(name),
                     gesture_margin: g.map(|g| g.margin),
@@ -128,6 +132,7 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
             hand: side.name(),
             method: args.method.name(),
             scorer: estimator.model.as_ref().map(|m| m.scorer.name()),
+            frames: estimator.frames.as_ref().map(|f| f.options.describe()),
             segments,
         });
     }
@@ -148,11 +153,15 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
     );
     for h in &out {
         println!(
-            "\n{} hand, method {}{}",
+            "\n{} hand, method {}{}{}",
             h.hand,
             h.method,
             h.scorer
                 .map(|s| format!(", scorer {s}"))
+                .unwrap_or_default(),
+            h.frames
+                .as_ref()
+                .map(|f| format!(" ({f})"))
                 .unwrap_or_default()
         );
         println!(

@@ -232,15 +232,17 @@ fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f
         "  (gap closed: (mean-pose − method)/(mean-pose − oracle); speed: estimated over true \
          finger angular speed)"
     );
-    println!(
-        "\n  phase decision alone (eq1: or/and/sum; six features: printed/gaussian/pooled/knn):"
-    );
-    let line: Vec<String> = r
-        .phase_choices
-        .iter()
-        .map(|(name, acc)| format!("{name} {}", pct(Some(*acc))))
-        .collect();
-    println!("    {}", line.join(", "));
+    if !r.phase_choices.is_empty() {
+        println!(
+            "\n  phase decision alone (eq1: or/and/sum; six features: printed/gaussian/pooled/knn):"
+        );
+        let line: Vec<String> = r
+            .phase_choices
+            .iter()
+            .map(|(name, acc)| format!("{name} {}", pct(Some(*acc))))
+            .collect();
+        println!("    {}", line.join(", "));
+    }
     if !r.auto_phase_choices.is_empty() {
         let choices: Vec<String> = r
             .auto_phase_choices
@@ -248,6 +250,12 @@ fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f
             .map(|(s, n)| format!("{s} ×{n}"))
             .collect();
         println!("  auto phase chose: {}", choices.join(", "));
+    }
+    if !r.frame_tuning_choices.is_empty() {
+        println!("  per-frame tuning chose (per fold, on its kept files only):");
+        for (choice, n) in &r.frame_tuning_choices {
+            println!("    {choice} ×{n}");
+        }
     }
     if !r.auto_choices.is_empty() {
         let choices: Vec<String> = r
@@ -283,11 +291,10 @@ fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f
             w.weights[0], w.weights[1], w.weights[2], w.weights[3]
         );
     }
-    let default = options.estimate.model.scorer;
-    if !r.labels.is_empty() {
+    if !r.labels.is_empty() && !r.default_method.is_empty() {
         println!(
-            "\n  gesture-type confusion (mousas/{}; rows: truth, columns: estimate):",
-            default.name()
+            "\n  gesture-type confusion ({}; rows: truth, columns: estimate):",
+            r.default_method
         );
         let w = r.labels.iter().map(|l| l.len()).max().unwrap_or(4).max(4);
         print!("  {:>w$}", "");

@@ -1,8 +1,12 @@
 //! `fmgpu index`: builds a motion library from labelled captures with finger motion.
-use super::common::{collect_inputs, print_read_warnings, progress_bar, HandArg, LabelArgs};
+use super::common::{
+    collect_inputs, print_read_warnings, print_tuning, progress_bar, HandArg, LabelArgs,
+};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
+use fmgpu::estimate::frames::FrameOptions;
+use fmgpu::estimate::tune::tune_library;
 use fmgpu::library::build::{build_library, BuildOptions};
 use fmgpu::motion::Phase;
 use std::path::PathBuf;
@@ -33,6 +37,10 @@ pub struct IndexArgs {
     /// Fail (write nothing) if any input cannot be indexed.
     #[arg(long)]
     strict: bool,
+    /// Do not tune the per-frame method on the library (estimate and synth then tune it
+    /// when they load the library).
+    #[arg(long)]
+    no_tune: bool,
 }
 
 pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
@@ -62,6 +70,15 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
     }
     if library.is_empty() {
         bail!("no segments with finger motion in the inputs; nothing written");
+    }
+    let mut library = library;
+    if !args.no_tune {
+        eprintln!("tuning the per-frame method on the library (held-out takes or blocks) ...");
+        let tunings = tune_library(&backend, &mut library, FrameOptions::default())
+            .context("tuning the per-frame method")?;
+        for t in &tunings {
+            print_tuning(t);
+        }
     }
     library
         .save(&args.output)

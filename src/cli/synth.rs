@@ -2,7 +2,9 @@
 //! against a library, assembles the finger motion with transitions, retargets it onto the
 //! input's rig (adding finger joints to a hand-less one) and writes the BVH; optionally a
 //! JSON report per input.
-use super::common::{collect_inputs, progress_bar, read_input, HandArg, MethodArgs, SynthArgs};
+use super::common::{
+    collect_inputs, fit_estimator, progress_bar, read_input, HandArg, MethodArgs, SynthArgs,
+};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
@@ -47,8 +49,10 @@ pub struct SynthCliArgs {
     output: PathBuf,
     #[arg(long, value_enum, default_value = "both")]
     hand: HandArg,
-    /// mousas (the paper), flat (retrieval over the whole library), joerg2012 (baseline).
-    #[arg(long, default_value = "mousas", value_parser = parse_method)]
+    /// frames (per-frame nearest library frames over wrist-motion windows, tuned on the
+    /// library: the default), mousas (the paper), flat (retrieval over the whole library),
+    /// joerg2012 (baseline).
+    #[arg(long, default_value = "frames", value_parser = parse_method)]
     method: Method,
     #[command(flatten)]
     method_args: MethodArgs,
@@ -208,8 +212,7 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
             );
             continue;
         }
-        let e = Estimator::new(&backend, &library, side, options)
-            .with_context(|| format!("fitting the {side}-hand library"))?;
+        let e = fit_estimator(&backend, &library, &args.library, side, options)?;
         estimators.push(e);
     }
     if estimators.is_empty() {

@@ -5,6 +5,7 @@
 //! backend's nearest-neighbour search, and their finger poses are averaged in quaternion
 //! space and lightly smoothed over time. This module holds the host side: the window
 //! features, their scaling, pose averaging and smoothing.
+use super::stats::slerp;
 use crate::engine::{Backend, EngineError, Points};
 use crate::library::{Library, LibraryError};
 use crate::motion::analysis::HandTake;
@@ -426,6 +427,60 @@ pub struct FrameOptions {
     pub restrict: FrameRestrict,
     /// Every n-th library frame is a reference (neighbouring frames are near copies).
     pub stride: usize,
+    /// How far a frame's nearest neighbour may be before its pose is drawn toward the
+    /// library's mean pose (a gesture the library lacks).
+    #[serde(default)]
+    pub confidence: Confidence,
+}
+
+/// A frame's confidence from its nearest neighbour's distance d, in units of the fit's
+/// typical held-out nearest distance (a frame of a take the library does not hold, but
+/// whose gestures it does): 1 up to `near`, falling linearly to 0 at `far`; the pose is
+/// slerped from the mean pose toward the neighbours' by the confidence. `far` ≤ `near`
+/// turns it off.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Confidence {
+    pub near: f32,
+    pub far: f32,
+}
+
+impl Default for Confidence {
+    fn default() -> Self {
+        Confidence {
+            near: 0.0,
+            far: 0.0,
+        }
+    }
+}
+
+impl Confidence {
+    pub fn is_on(&self) -> bool {
+        self.far > self.near
+    }
+
+    /// The confidence of a nearest distance `ratio` times the typical one.
+    pub fn of(&self, ratio: f32) -> f32 {
+        if !self.is_on() {
+            return 1.0;
+        }
+        ((self.far - ratio) / (self.far - self.near)).clamp(0.0, 1.0)
+    }
+}
+
+impl FrameOptions {
+    /// The tunable settings in a few words, e.g. `window 0.25 s, P/O/V 1/0.5/1, k 8, σ 0.05 s`.
+    pub fn describe(&self) -> String {
+        let w = &self.window;
+        format!(
+            "window {} s, P/O/V {}/{}/{}, k {}, σ {} s",
+            w.half_width_s,
+            w.position_weight,
+            w.orientation_weight,
+            w.velocity_weight,
+            self.k,
+            self.smoothing_s
+        )
+    }
 }
 
 impl Default for FrameOptions {
@@ -436,6 +491,7 @@ impl Default for FrameOptions {
             smoothing_s: 0.05,
             restrict: FrameRestrict::None,
             stride: 2,
+            confidence: Confidence::default(),
         }
     }
 }
@@ -456,21 +512,23 @@ pub struct LibraryFrames {
     pub layout: HandLayout,
     /// `rows × layout.joints.len()`.
     pub fingers: Vec<Quat>,
-    /// Per source take: its first row and the take frame that row holds (a take's rows are
-    /// consecutive and in frame order).
-    pub takes: std::collections::BTreeMap<u32, (usize, u32)>,
+    /// Per source take, where its rows are (a take's rows are consecutive and in frame
+    /// order).
+    pub takes: std::collections::BTreeMap<u32, FramesTake>,
+}
+
+/// Where a source take's frames sit among the rows of [`LibraryFrames`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FramesTake {
+    pub first_row: usize,
+    /// The take frame the first row holds.
+    pub first_frame: u32,
+    pub fps: f32,
 }
 
 impl LibraryFrames {
     pub fn rows(&self) -> usize {
         self.segment.len()
-    }
-
-    /// The row holding frame `frame` of take `source`.
-    pub fn row_of(&self, source: u32, frame: u32) -> Option<usize> {
-        let &(first, first_frame) = self.takes.get(&source)?;
-        let r = first + frame.checked_sub(first_frame)? as usize;
-        (r < self.rows() && self.source[r] == source).then_some(r)
     }
 
     /// The finger pose of row `r`.
@@ -525,7 +583,14 @@ impl LibraryFrames {
             };
             let w = &take.take.wrist;
             let features = window_features(&w.positions, &w.rotations, w.fps, window);
-            out.takes.insert(source, (out.rows(), take.origin));
+            out.takes.insert(
+                source,
+                FramesTake {
+                    first_row: out.rows(),
+                    first_frame: take.origin,
+                    fps: w.fps,
+                },
+            );
             let last = segments.len() - 1;
             for (i, (&g, s)) in segments.iter().zip(&take.take.segments).enumerate() {
                 let seg = &library.segments[g as usize];
@@ -564,6 +629,12 @@ pub struct FrameFit<B: Backend> {
     pub scaler: FrameScaler,
     /// Per reference set: which frames it holds (rows of `frames`), and the resident set.
     sets: Vec<(FrameSet, Vec<u32>, B::PointRefs)>,
+    /// The mean finger pose of the fit's frames (what an unconfident frame falls back to).
+    pub mean_pose: Vec<Quat>,
+    /// The typical nearest-neighbour distance (unsquared) of a reference frame among the
+    /// references of other groups: the unit of [`Confidence`]; 0 when there is no other
+    /// group.
+    pub distance_scale: f32,
 }
 
 /// A reference set of the per-frame method.
@@ -575,13 +646,16 @@ pub enum FrameSet {
 }
 
 impl<B: Backend> FrameFit<B> {
-    /// Fits on the rows of `frames` whose segment `keeps` keeps.
+    /// Fits on the rows of `frames` whose segment `keeps` keeps. `group_of` names each
+    /// row's group, the unit a search may leave out (the source take for users; tuning's
+    /// held-out units).
     pub fn new(
         backend: &B,
         library: &Library,
         frames: Arc<LibraryFrames>,
         options: FrameOptions,
         keeps: impl Fn(u32) -> bool,
+        group_of: impl Fn(usize) -> u32,
     ) -> Result<Self, EngineError> {
         let kept: Vec<u32> = (0..frames.rows() as u32)
             .filter(|&r| keeps(frames.segment[r as usize]))
@@ -615,16 +689,58 @@ impl<B: Backend> FrameFit<B> {
                 data.extend_from_slice(&frames.features[r as usize * dim..(r as usize + 1) * dim]);
             }
             scaler.apply(&mut data);
-            let groups: Vec<u32> = members.iter().map(|&r| frames.source[r as usize]).collect();
+            let groups: Vec<u32> = members.iter().map(|&r| group_of(r as usize)).collect();
             let refs = backend.upload_points(&Points::from_vec(dim, data)?, &groups)?;
             sets.push((set, members, refs));
         }
-        Ok(FrameFit {
+        let joints = frames.layout.joints.len();
+        let mut mean_pose = vec![Quat::IDENTITY; joints];
+        average_pose(
+            kept.iter().map(|&r| (frames.pose(r as usize), 1.0)),
+            joints,
+            &mut mean_pose,
+        );
+        let mut fit = FrameFit {
             options,
             frames,
             scaler,
             sets,
-        })
+            mean_pose,
+            distance_scale: 0.0,
+        };
+        if options.confidence.is_on() {
+            fit.distance_scale = fit.typical_distance(backend, &references, &group_of)?;
+        }
+        Ok(fit)
+    }
+
+    /// The median nearest distance of up to 512 references (spread evenly) among the
+    /// references of other groups.
+    fn typical_distance(
+        &self,
+        backend: &B,
+        references: &[u32],
+        group_of: &impl Fn(usize) -> u32,
+    ) -> Result<f32, EngineError> {
+        const SAMPLE: usize = 512;
+        let step = references.len().div_ceil(SAMPLE).max(1);
+        let rows: Vec<usize> = references
+            .iter()
+            .step_by(step)
+            .map(|&r| r as usize)
+            .collect();
+        let groups: Vec<u32> = rows.iter().map(|&r| group_of(r)).collect();
+        let found = self.neighbours_of_rows(backend, &rows, &groups, 1)?;
+        let mut d: Vec<f32> = found
+            .found
+            .iter()
+            .filter_map(|row| row.first().map(|&(_, sq)| sq.max(0.0).sqrt()))
+            .collect();
+        if d.is_empty() {
+            return Ok(0.0);
+        }
+        d.sort_by(f32::total_cmp);
+        Ok(d[d.len() / 2])
     }
 
     /// The set a frame searches: its class's when the fit has one for it, else all.
@@ -637,14 +753,12 @@ impl<B: Backend> FrameFit<B> {
 
     /// The `k` nearest reference frames (rows of `frames`, squared distances) of every
     /// frame of a take. `classes[s]` is the set segment `s` searches (with
-    /// [`FrameRestrict::Type`]); `exclude_source` leaves one source take out (tuning holds
-    /// each library take out of its own search).
+    /// [`FrameRestrict::Type`]).
     pub fn neighbours(
         &self,
         backend: &B,
         take: &HandTake,
         classes: Option<&[FrameSet]>,
-        exclude_source: Option<u32>,
         k: usize,
     ) -> Result<FrameNeighbours, EngineError> {
         let w = &take.wrist;
@@ -664,28 +778,17 @@ impl<B: Backend> FrameFit<B> {
             let set = classes.map_or(0, |c| self.set_index(c[s]));
             by_set[set].push(t);
         }
-        let k = k.clamp(1, crate::engine::MAX_KNN_K);
         let mut found: Vec<Vec<(u32, f32)>> = vec![Vec::new(); n];
         for (set, frames) in by_set.iter().enumerate() {
             if frames.is_empty() {
                 continue;
             }
-            let (_, members, refs) = &self.sets[set];
             let mut q = Vec::with_capacity(frames.len() * dim);
             for &t in frames {
                 q.extend_from_slice(&features[t * dim..(t + 1) * dim]);
             }
-            let queries = Points::from_vec(dim, q)?;
-            let exclude: Option<Vec<u32>> = exclude_source.map(|s| vec![s; frames.len()]);
-            for (&t, row) in
-                frames
-                    .iter()
-                    .zip(backend.knn(&queries, refs, k, exclude.as_deref())?)
-            {
-                found[t] = row
-                    .iter()
-                    .map(|nb| (members[nb.index as usize], nb.distance))
-                    .collect();
+            for (&t, row) in frames.iter().zip(self.search(backend, set, q, None, k)?) {
+                found[t] = row;
             }
         }
         Ok(FrameNeighbours {
@@ -695,6 +798,57 @@ impl<B: Backend> FrameFit<B> {
         })
     }
 
+    /// The `k` nearest reference frames of library rows `rows` (runs of consecutive frames)
+    /// among the references outside each row's group `exclude[i]`: tuning's held-out
+    /// searches. Read a run's part with [`FrameNeighbours::slice`].
+    pub fn neighbours_of_rows(
+        &self,
+        backend: &B,
+        rows: &[usize],
+        exclude: &[u32],
+        k: usize,
+    ) -> Result<FrameNeighbours, EngineError> {
+        let dim = self.frames.dim;
+        let mut q = Vec::with_capacity(rows.len() * dim);
+        for &r in rows {
+            q.extend_from_slice(&self.frames.features[r * dim..(r + 1) * dim]);
+        }
+        self.scaler.apply(&mut q);
+        let fps = rows
+            .first()
+            .and_then(|&r| self.frames.takes.get(&self.frames.source[r]))
+            .map_or(30.0, |t| t.fps);
+        Ok(FrameNeighbours {
+            owner: vec![0; rows.len()],
+            found: self.search(backend, 0, q, Some(exclude), k)?,
+            fps,
+        })
+    }
+
+    /// One k-NN search of scaled query rows in reference set `set`, answers as rows of
+    /// `frames`; `exclude[i]` leaves one group out of query `i`'s answer.
+    fn search(
+        &self,
+        backend: &B,
+        set: usize,
+        queries: Vec<f32>,
+        exclude: Option<&[u32]>,
+        k: usize,
+    ) -> Result<Vec<Vec<(u32, f32)>>, EngineError> {
+        let (_, members, refs) = &self.sets[set];
+        let queries = Points::from_vec(self.frames.dim, queries)?;
+        let k = k.clamp(1, crate::engine::MAX_KNN_K);
+        Ok(backend
+            .knn(&queries, refs, k, exclude)?
+            .into_iter()
+            .map(|row| {
+                row.iter()
+                    .map(|nb| (members[nb.index as usize], nb.distance))
+                    .collect()
+            })
+            .collect())
+    }
+
     /// The finger motion the first `k` neighbours of every frame give (averaged, weighted
     /// by inverse distance, then smoothed over `smoothing_s`), `frames × joints` in the
     /// working layout.
@@ -702,14 +856,24 @@ impl<B: Backend> FrameFit<B> {
         let joints = self.frames.layout.joints.len();
         let n = neighbours.found.len();
         let mut rotations = vec![Quat::IDENTITY; n * joints];
+        let confidence = self.options.confidence;
         for (t, row) in neighbours.found.iter().enumerate() {
+            let pose = &mut rotations[t * joints..(t + 1) * joints];
             average_pose(
                 row.iter()
                     .take(k.max(1))
                     .map(|&(r, d)| (self.frames.pose(r as usize), inverse_distance(d))),
                 joints,
-                &mut rotations[t * joints..(t + 1) * joints],
+                pose,
             );
+            if let (true, Some(&(_, nearest))) =
+                (confidence.is_on() && self.distance_scale > 0.0, row.first())
+            {
+                let c = confidence.of(nearest.max(0.0).sqrt() / self.distance_scale);
+                for (q, &m) in pose.iter_mut().zip(&self.mean_pose) {
+                    *q = slerp(m, *q, c);
+                }
+            }
         }
         smooth_rotations(&rotations, joints, smoothing_s.max(0.0) * neighbours.fps)
     }
@@ -736,7 +900,7 @@ impl<B: Backend> FrameFit<B> {
         classes: Option<&[FrameSet]>,
     ) -> Result<FrameEstimate, EngineError> {
         let k = self.options.k;
-        let neighbours = self.neighbours(backend, take, classes, None, k)?;
+        let neighbours = self.neighbours(backend, take, classes, k)?;
         let mut votes = self.votes(library, &neighbours, k);
         votes.resize(take.segments.len(), Votes::default());
         Ok(FrameEstimate {
@@ -759,6 +923,17 @@ pub struct FrameNeighbours {
     /// Per frame, (row of the library frames, squared distance), nearest first.
     pub found: Vec<Vec<(u32, f32)>>,
     pub fps: f32,
+}
+
+impl FrameNeighbours {
+    /// Frames `at..at + len` on their own (one run of a search over several).
+    pub fn slice(&self, at: usize, len: usize) -> FrameNeighbours {
+        FrameNeighbours {
+            owner: self.owner[at..at + len].to_vec(),
+            found: self.found[at..at + len].to_vec(),
+            fps: self.fps,
+        }
+    }
 }
 
 /// What the per-frame method gives a take.

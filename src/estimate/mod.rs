@@ -9,6 +9,7 @@ pub mod phase;
 pub mod pipeline;
 pub mod retrieve;
 pub mod stats;
+pub mod tune;
 
 pub use gesture_type::{Scorer, TypeDecision, TypeModel};
 pub use phase::{PhaseDecision, PhaseModel, PhaseRule};

@@ -7,7 +7,7 @@
 //!
 //! ```no_run
 //! use fmgpu::backend::{AnyBackend, BackendChoice};
-//! use fmgpu::estimate::pipeline::{EstimateOptions, Estimator};
+//! use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
 //! use fmgpu::gpu::GpuOptions;
 //! use fmgpu::library::Library;
 //! use fmgpu::mocap::{find_hands, read_bvh, HandSide};
@@ -17,7 +17,9 @@
 //! let library = Library::load("gestures.fmlib".as_ref())?;
 //! let (backend, _warning) = AnyBackend::open(BackendChoice::Auto, &GpuOptions::from_env()?)?;
 //! // Fit once per hand, then estimate as many takes as you like, several per call.
-//! let estimator = Estimator::new(&backend, &library, HandSide::Right, EstimateOptions::default())?;
+//! // The paper's segment retrieval (the default, `Method::Frames`, gives `fingers` per frame).
+//! let options = EstimateOptions { method: Method::Mousas, ..EstimateOptions::default() };
+//! let estimator = Estimator::new(&backend, &library, HandSide::Right, options)?;
 //! let mut takes = Vec::new();
 //! for path in ["take_01.bvh", "take_02.bvh"] {
 //!     let bvh = read_bvh(path.as_ref())?;
@@ -31,7 +33,7 @@
 //! let features = take_features(&backend, &refs)?;
 //! let batch: Vec<_> = takes.iter().zip(&features).map(|(t, f)| (t, &f[..])).collect();
 //! for estimates in estimator.estimate_takes(&batch)? {
-//!     for e in &estimates {
+//!     for e in &estimates.segments {
 //!         let best = &e.retrieved[0];
 //!         println!(
 //!             "frames {}..={}: {} {:?}, library segment {}, DTW {:.3}",
@@ -57,6 +59,7 @@ use super::model::{spread_sample, Decision, Model, ModelOptions};
 use super::retrieve::{
     align, blended_fingers, pairwise_matrix, AlignedRetrieval, ResidentSet, RetrievalSpace,
 };
+use super::tune::{tune_frames, FrameTuning, TuneOptions};
 use crate::engine::{select_top_k, Backend, EngineError, Neighbor, SegmentFeatures, Trajectories};
 use crate::library::{Library, LibraryError};
 use crate::mocap::hand::HandSide;
@@ -118,20 +121,36 @@ pub struct EstimateOptions {
     pub joerg_fit_sample: usize,
     /// Weight of the wrist position in the retrieval DTW (0 = orientation only, Eq. 10).
     pub position_weight: f32,
-    /// The per-frame method's settings.
+    /// The per-frame method's settings (what tuning does not choose, when it tunes).
     pub frames: FrameOptions,
+    /// Where the per-frame method's window, weights, k and smoothing come from.
+    pub frames_tune: FrameTune,
+}
+
+/// Where the per-frame method's tunable settings come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameTune {
+    /// As given in [`EstimateOptions::frames`].
+    Off,
+    /// The library's stored choice for the hand ([`crate::library::BuildInfo::frame_tuning`],
+    /// chosen by `fmgpu index`); tuned now when it has none.
+    Stored,
+    /// Tuned now on the segments the fit may use (what cross-validation does per fold).
+    Now,
 }
 
 impl Default for EstimateOptions {
     fn default() -> Self {
         EstimateOptions {
-            method: Method::Mousas,
+            method: Method::Frames,
             model: ModelOptions::default(),
             blend: 1,
             joerg_candidates: 10,
             joerg_fit_sample: 400,
             position_weight: 0.0,
             frames: FrameOptions::default(),
+            frames_tune: FrameTune::Stored,
         }
     }
 }
@@ -376,6 +395,8 @@ pub struct Estimator<'a, B: Backend> {
     pub joerg: Option<JoergWeights>,
     /// The per-frame method's scaling and reference sets.
     pub frames: Option<FrameFit<B>>,
+    /// The per-frame method's tuning, when this fit tuned (or read the library's).
+    pub tuning: Option<FrameTuning>,
 }
 
 impl<'a, B: Backend> Estimator<'a, B> {
@@ -417,6 +438,7 @@ impl<'a, B: Backend> Estimator<'a, B> {
             model: None,
             joerg: None,
             frames: None,
+            tuning: None,
         };
         let (library, side) = (estimator.index.library, estimator.index.side);
         match options.method {
@@ -431,18 +453,60 @@ impl<'a, B: Backend> Estimator<'a, B> {
                     let allowed = |i: usize| estimator.keeps(i as u32);
                     estimator.model = Some(Model::fit(library, side, allowed, &options.model)?);
                 }
-                let frames = estimator.index.library_frames(&options.frames.window)?;
+                let tuning = estimator.frame_tuning()?;
+                let frame_options = tuning.as_ref().map_or(options.frames, |t| t.chosen);
+                estimator.tuning = tuning;
+                let frames = estimator.index.library_frames(&frame_options.window)?;
+                let rows = Arc::clone(&frames);
                 let backend = estimator.index.backend;
                 estimator.frames = Some(FrameFit::new(
                     backend,
                     library,
                     frames,
-                    options.frames,
+                    frame_options,
                     |g| estimator.keeps(g),
+                    |r| rows.source[r],
                 )?);
             }
         }
         Ok(estimator)
+    }
+
+    /// The per-frame tuning this fit runs with, as [`EstimateOptions::frames_tune`] asks: the
+    /// library's stored one only when the fit may use every segment (a fold's must not
+    /// have seen its held-out items).
+    fn frame_tuning(&self) -> Result<Option<FrameTuning>, EstimateError> {
+        let library = self.index.library;
+        let stored = library
+            .build
+            .frame_tuning
+            .iter()
+            .find(|t| t.side == self.index.side);
+        let tune_now = || -> Result<Option<FrameTuning>, EstimateError> {
+            let base = self.options.frames;
+            let tuned = tune_frames(
+                &self.index,
+                base,
+                |g| self.keeps(g),
+                &TuneOptions::default(),
+            )?;
+            Ok(Some(tuned))
+        };
+        match self.options.frames_tune {
+            FrameTune::Off => Ok(None),
+            FrameTune::Stored => match stored {
+                Some(t) if self.excluded.is_empty() => Ok(Some(FrameTuning {
+                    chosen: FrameOptions {
+                        restrict: self.options.frames.restrict,
+                        stride: self.options.frames.stride,
+                        ..t.chosen
+                    },
+                    ..t.clone()
+                })),
+                _ => tune_now(),
+            },
+            FrameTune::Now => tune_now(),
+        }
     }
 
     pub fn index(&self) -> &Arc<HandIndex<'a, B>> {

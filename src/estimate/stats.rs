@@ -81,6 +81,42 @@ pub fn mean_std(values: impl Iterator<Item = f32> + Clone) -> (f32, f32, usize) 
 pub const SCALAR_STD_FLOOR: f32 = 1e-6;
 pub const ANGLE_STD_FLOOR: f32 = 1e-3;
 
+/// Mean angle in degrees between predicted and true rotations, and how many were compared.
+pub fn finger_error(predicted: &[Quat], truth: &[Quat]) -> (f64, usize) {
+    let n = predicted.len().min(truth.len());
+    let sum: f64 = predicted
+        .iter()
+        .zip(truth)
+        .map(|(a, b)| angle_between(*a, *b).to_degrees() as f64)
+        .sum();
+    (sum, n)
+}
+
+/// The summed frame-to-frame turn (radians) of every joint of `frames × joints` rotations.
+pub fn turning(rotations: &[Quat], joints: usize) -> f64 {
+    if joints == 0 {
+        return 0.0;
+    }
+    rotations
+        .iter()
+        .zip(rotations.iter().skip(joints))
+        .map(|(a, b)| angle_between(*a, *b) as f64)
+        .sum()
+}
+
+/// Spherical interpolation along the shorter arc (q and −q are one rotation).
+pub fn slerp(a: Quat, b: Quat, t: f32) -> Quat {
+    let b = if a.dot(b) < 0.0 { -b } else { b };
+    let dot = a.dot(b).min(1.0);
+    if dot > 0.9995 {
+        return a.lerp(b, t).normalize();
+    }
+    let theta = dot.acos();
+    let s = theta.sin();
+    let (wa, wb) = (((1.0 - t) * theta).sin() / s, (t * theta).sin() / s);
+    Quat::from_vec4(glam::Vec4::from(a) * wa + glam::Vec4::from(b) * wb).normalize()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

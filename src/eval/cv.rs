@@ -9,10 +9,12 @@ use crate::estimate::gesture_type::Scorer;
 use crate::estimate::joerg::JoergWeights;
 use crate::estimate::model::{PhaseChoice, PhaseClassifier, ScorerChoice};
 use crate::estimate::pipeline::{
-    estimate_folds, EstimateError, EstimateOptions, Estimator, HandIndex, Method, TakeEstimate,
+    estimate_folds, EstimateError, EstimateOptions, Estimator, FrameTune, HandIndex, Method,
+    TakeEstimate,
 };
 use crate::estimate::retrieve::{align, blended_fingers, AlignedRetrieval};
-use crate::estimate::stats::{angle_between, FeatureRow};
+use crate::estimate::stats::{finger_error, turning, FeatureRow};
+use crate::estimate::tune::{tune_frames, FrameTuning, TuneOptions};
 use crate::library::{Library, LibraryError, LibraryTake};
 use crate::mocap::hand::HandSide;
 use crate::motion::retarget::Retarget;
@@ -163,13 +165,18 @@ pub struct EvalReport {
     pub segments: usize,
     pub files: usize,
     pub methods: Vec<MethodReport>,
+    /// The default method's row (its folds give the tuning choices and the confusion).
+    pub default_method: String,
     /// Phase accuracy of each phase choice (Eq. 1's rules, and the six-feature scorers),
-    /// each fitted on the default method's folds.
+    /// each fitted on the folds of the paper's method.
     pub phase_choices: Vec<(String, f32)>,
     /// How often `auto` chose each phase choice across the folds.
     pub auto_phase_choices: BTreeMap<String, usize>,
     /// How often `auto` chose each scorer across the folds.
     pub auto_choices: BTreeMap<String, usize>,
+    /// How often the default method's per-frame tuning chose each setting across the folds
+    /// (tuned inside each fold on its kept items only).
+    pub frame_tuning_choices: BTreeMap<String, usize>,
     /// The Jörg weights fitted on each whole hand (what `estimate` would use).
     pub joerg_weights: Vec<(HandSide, JoergWeights)>,
     /// The default method's transitions in the held-out takes, per phase pair: the mean
@@ -276,17 +283,6 @@ impl Tally {
     }
 }
 
-/// Mean angle in degrees between predicted and true rotations, and how many were compared.
-pub fn finger_error(predicted: &[Quat], truth: &[Quat]) -> (f64, usize) {
-    let n = predicted.len().min(truth.len());
-    let sum: f64 = predicted
-        .iter()
-        .zip(truth)
-        .map(|(a, b)| angle_between(*a, *b).to_degrees() as f64)
-        .sum();
-    (sum, n)
-}
-
 impl EvalReport {
     /// The running transition costs of a phase pair, added when first seen.
     fn transition_costs(&mut self, phases: String) -> &mut TransitionCosts {
@@ -302,18 +298,6 @@ impl EvalReport {
         };
         &mut self.transitions[i]
     }
-}
-
-/// The summed frame-to-frame turn (radians) of every joint of `frames × joints` rotations.
-pub fn turning(rotations: &[Quat], joints: usize) -> f64 {
-    if joints == 0 {
-        return 0.0;
-    }
-    rotations
-        .iter()
-        .zip(rotations.iter().skip(joints))
-        .map(|(a, b)| angle_between(*a, *b) as f64)
-        .sum()
 }
 
 /// G for every method row, from the mean-pose and oracle rows.
@@ -350,6 +334,9 @@ struct Variant {
     options: EstimateOptions,
     /// The default method (its folds give the phase-choice and confusion figures).
     is_default: bool,
+    /// The segment method whose transitions and phase choices are reported (the paper's,
+    /// with the chosen scorer: the per-frame method has neither).
+    segment_reference: bool,
 }
 
 fn variants(options: &EvalOptions) -> Vec<Variant> {
@@ -365,6 +352,7 @@ fn variants(options: &EvalOptions) -> Vec<Variant> {
                 name: format!("mousas/{}", scorer.name()),
                 options: o,
                 is_default: base.method == Method::Mousas && scorer == base.model.scorer,
+                segment_reference: scorer == base.model.scorer,
             }
         })
         .collect();
@@ -373,6 +361,7 @@ fn variants(options: &EvalOptions) -> Vec<Variant> {
             name: method.name().into(),
             options: EstimateOptions { method, ..base },
             is_default: base.method == method,
+            segment_reference: false,
         });
     }
     for restrict in [FrameRestrict::None, FrameRestrict::Type] {
@@ -388,6 +377,22 @@ fn variants(options: &EvalOptions) -> Vec<Variant> {
             },
             options: o,
             is_default: base.method == Method::Frames && base.frames.restrict == restrict,
+            segment_reference: false,
+        });
+    }
+    // The per-frame method with its untuned settings, next to the tuned default.
+    if base.frames_tune != FrameTune::Off {
+        let mut o = EstimateOptions {
+            method: Method::Frames,
+            frames_tune: FrameTune::Off,
+            ..base
+        };
+        o.frames.restrict = FrameRestrict::None;
+        out.push(Variant {
+            name: "frames/untuned".into(),
+            options: o,
+            is_default: false,
+            segment_reference: false,
         });
     }
     out
@@ -411,6 +416,10 @@ pub fn cross_validate_with_progress<B: Backend>(
     if !options.only.is_empty() {
         variants.retain(|v| options.only.contains(&v.name));
     }
+    report.default_method = variants
+        .iter()
+        .find(|v| v.is_default)
+        .map_or_else(String::new, |v| v.name.clone());
     let mut names: Vec<String> = variants.iter().map(|v| v.name.clone()).collect();
     names.push("rest-pose".into());
     names.push("mean-pose".into());
@@ -458,12 +467,8 @@ pub fn cross_validate_with_progress<B: Backend>(
     report.phase_choices = PhaseChoice::all()
         .iter()
         .zip(phase_tally)
-        .map(|(p, (a, n))| {
-            (
-                p.name().to_string(),
-                if n > 0 { a as f32 / n as f32 } else { 0.0 },
-            )
-        })
+        .filter(|(_, (_, n))| *n > 0)
+        .map(|(p, (a, n))| (p.name().to_string(), a as f32 / n as f32))
         .collect();
     report.methods = names
         .into_iter()
@@ -592,6 +597,9 @@ fn block_folds(
 /// and a progress report after each.
 const FOLDS_PER_BATCH: usize = 64;
 
+/// Groups of folds the per-frame tuning runs once for (see `SideEval::run_variant`).
+const TUNING_GROUPS: usize = 10;
+
 /// One hand of the library under cross-validation.
 struct SideEval<'i, 'a, B: Backend> {
     index: &'i Arc<HandIndex<'a, B>>,
@@ -670,17 +678,86 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
         report: &mut EvalReport,
         progress: Progress<'_>,
     ) -> Result<(), EvalError> {
+        progress(&self.stage(&variant.name), 0, self.folds.len());
+        let done = AtomicUsize::new(0);
+        // The per-frame tuning runs once per group of folds, holding out everything any
+        // fold of the group holds out: no fold's choice sees its own held-out items, and a
+        // cross-validation of hundreds of files tunes a handful of times, not per file.
+        let tuned = variant.options.method == Method::Frames
+            && variant.options.frames_tune != FrameTune::Off;
+        let group_size = if tuned {
+            self.folds.len().div_ceil(TUNING_GROUPS).max(1)
+        } else {
+            self.folds.len().max(1)
+        };
+        for group in self.folds.chunks(group_size) {
+            let options = if tuned {
+                let tuning = self.tune_group(group, &variant.options)?;
+                if variant.is_default {
+                    *report
+                        .frame_tuning_choices
+                        .entry(tuning.describe_choice())
+                        .or_default() += group.len();
+                }
+                EstimateOptions {
+                    frames: tuning.chosen,
+                    frames_tune: FrameTune::Off,
+                    ..variant.options
+                }
+            } else {
+                variant.options
+            };
+            self.run_folds(
+                group,
+                options,
+                variant,
+                tally,
+                phase_tally,
+                report,
+                progress,
+                &done,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The per-frame tuning of a group of folds, on what none of them holds out.
+    fn tune_group(
+        &self,
+        group: &[Fold],
+        options: &EstimateOptions,
+    ) -> Result<FrameTuning, EvalError> {
+        let mut held_out: Vec<u32> = group.iter().flat_map(|f| f.held_out.clone()).collect();
+        held_out.sort_unstable();
+        held_out.dedup();
+        Ok(tune_frames(
+            self.index,
+            options.frames,
+            |g| held_out.binary_search(&g).is_err(),
+            &TuneOptions::default(),
+        )?)
+    }
+
+    /// Fits each of `folds` under `options`, estimates its takes, and scores them.
+    #[allow(clippy::too_many_arguments)]
+    fn run_folds(
+        &self,
+        folds: &[Fold],
+        options: EstimateOptions,
+        variant: &Variant,
+        tally: &mut Tally,
+        phase_tally: &mut [(usize, usize)],
+        report: &mut EvalReport,
+        progress: Progress<'_>,
+        done: &AtomicUsize,
+    ) -> Result<(), EvalError> {
         let stage = self.stage(&variant.name);
         let total = self.folds.len();
-        progress(&stage, 0, total);
-        let done = AtomicUsize::new(0);
-        for batch in self.folds.chunks(FOLDS_PER_BATCH) {
+        for batch in folds.chunks(FOLDS_PER_BATCH) {
             let estimators: Vec<Estimator<'a, B>> = batch
                 .par_iter()
                 .map(|fold| {
-                    Estimator::with_index(Arc::clone(self.index), variant.options, |g| {
-                        fold.keeps(g)
-                    })
+                    Estimator::with_index(Arc::clone(self.index), options, |g| fold.keeps(g))
                 })
                 .collect::<Result<_, _>>()?;
             let inputs: Vec<Vec<_>> = batch
@@ -704,7 +781,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             for ((fold, estimator), fold_estimates) in batch.iter().zip(&estimators).zip(estimates)
             {
                 self.score_fold(fold, estimator, &fold_estimates, variant, tally, report)?;
-                if variant.is_default {
+                if variant.segment_reference {
                     self.score_phase_choices(fold, estimator, phase_tally);
                 }
             }
@@ -749,7 +826,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                 wrist.fps,
                 &self.options.synth,
             )?;
-            if variant.is_default {
+            if variant.segment_reference {
                 for tr in &motion.transitions {
                     let c = report.transition_costs(tr.phase_pair());
                     c.count += 1;

@@ -249,6 +249,7 @@ pub fn empty_library(options: &BuildOptions) -> Library {
     Library::new(BuildInfo {
         tool_version: env!("CARGO_PKG_VERSION").to_string(),
         analysis: options.analysis,
+        frame_tuning: Vec::new(),
     })
 }
 

@@ -64,6 +64,9 @@ pub struct BuildInfo {
     /// How the library's takes were analysed (wrist frame, segmentation): inputs are
     /// analysed the same way.
     pub analysis: AnalysisOptions,
+    /// Per hand, the per-frame method's settings tuned on this library (`fmgpu index`).
+    #[serde(default)]
+    pub frame_tuning: Vec<crate::estimate::tune::FrameTuning>,
 }
 
 /// The small, variable-size part of a library, stored as JSON.

@@ -2,9 +2,9 @@
 //! the input's timeline through the DTW frame map (or uniformly rescaled), blended over the
 //! retrievals, and continued past the segment's ends along its library take so that a
 //! transition window around a boundary has motion on both sides.
-use super::transition::slerp;
 use super::SynthError;
 use crate::estimate::retrieve::AlignedRetrieval;
+use crate::estimate::stats::slerp;
 use crate::library::Library;
 use crate::motion::fingers::HandLayout;
 use crate::motion::retarget::Retarget;

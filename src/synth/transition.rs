@@ -11,7 +11,7 @@
 //! minimises that part's term over a window that contains t_O.
 use super::assemble::{Piece, Source, TimeMap, Track};
 use super::SynthError;
-use crate::estimate::stats::angle_between;
+use crate::estimate::stats::{angle_between, slerp};
 use crate::library::Library;
 use crate::mocap::hand::HandPart;
 use crate::motion::fingers::HandLayout;
@@ -137,19 +137,6 @@ pub struct Assembly {
 pub fn ease(u: f32) -> f32 {
     let u = u.clamp(0.0, 1.0);
     u * u * (3.0 - 2.0 * u)
-}
-
-/// Spherical interpolation along the shorter arc (q and −q are one rotation).
-pub fn slerp(a: Quat, b: Quat, t: f32) -> Quat {
-    let b = if a.dot(b) < 0.0 { -b } else { b };
-    let dot = a.dot(b).min(1.0);
-    if dot > 0.9995 {
-        return a.lerp(b, t).normalize();
-    }
-    let theta = dot.acos();
-    let s = theta.sin();
-    let (wa, wb) = (((1.0 - t) * theta).sin() / s, (t * theta).sin() / s);
-    Quat::from_vec4(glam::Vec4::from(a) * wa + glam::Vec4::from(b) * wb).normalize()
 }
 
 /// Joint indices of each part in a layout, in [`HandPart::ALL`] order.

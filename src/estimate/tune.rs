@@ -1,0 +1,391 @@
+//! Self-tuning of the per-frame method on the library it will search: every candidate
+//! setting (window, channel weights, k, smoothing) estimates held-out units of the library
+//! (whole takes, or blocks of a take when the library has few takes) from the rest, and the
+//! most accurate setting whose fingers stay lively (speed ratio in range) is chosen.
+use super::frames::{average_pose, FrameFit, FrameOptions, FrameRestrict, WindowOptions};
+use super::pipeline::{EstimateError, HandIndex};
+use super::stats::{finger_error, turning};
+use crate::engine::Backend;
+use crate::mocap::hand::HandSide;
+use glam::Quat;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// How the tuning holds its units out and what it accepts.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TuneOptions {
+    /// Held-out units scored (spread evenly over the library).
+    pub units: usize,
+    /// Frames scored per unit at most, in seconds (a span from the unit's middle).
+    pub unit_s: f32,
+    /// Libraries with fewer takes than this are held out in blocks of `block_s`.
+    pub min_takes: usize,
+    pub block_s: f32,
+    /// Frames this close to a block's edge are not scored (their true neighbours lie just
+    /// outside the block).
+    pub guard_s: f32,
+    /// Speed ratios (estimated over true finger speed) a choice must keep.
+    pub speed_range: (f32, f32),
+}
+
+impl Default for TuneOptions {
+    fn default() -> Self {
+        TuneOptions {
+            units: 12,
+            unit_s: 15.0,
+            min_takes: 6,
+            block_s: 8.0,
+            guard_s: 1.0,
+            speed_range: (0.6, 1.5),
+        }
+    }
+}
+
+/// The unit the tuning held out.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HeldOut {
+    /// Whole source takes (leave one file out).
+    Take,
+    /// Blocks of `block_s` seconds of a take.
+    Block,
+}
+
+/// One candidate setting and how it did on the held-out units.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Trial {
+    pub window: WindowOptions,
+    pub k: usize,
+    pub smoothing_s: f32,
+    /// Mean finger joint angle to the truth, degrees.
+    pub error_deg: f32,
+    pub speed_ratio: f32,
+}
+
+/// What the tuning chose for one hand, and what it measured.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrameTuning {
+    pub side: HandSide,
+    pub chosen: FrameOptions,
+    pub held_out: HeldOut,
+    /// Units and frames scored.
+    pub units: usize,
+    pub frames: usize,
+    /// The library's mean pose on the same frames (the static baseline), degrees.
+    pub mean_pose_deg: f32,
+    /// Every candidate, in the order tried.
+    pub trials: Vec<Trial>,
+}
+
+impl FrameTuning {
+    /// The chosen setting in a few words (see [`FrameOptions::describe`]).
+    pub fn describe_choice(&self) -> String {
+        self.chosen.describe()
+    }
+
+    /// The chosen setting's own trial.
+    pub fn chosen_trial(&self) -> Option<&Trial> {
+        self.trials.iter().find(|t| {
+            t.window == self.chosen.window
+                && t.k == self.chosen.k
+                && t.smoothing_s == self.chosen.smoothing_s
+        })
+    }
+}
+
+/// The windows tried: half width × channel weights (position, orientation, velocity).
+fn candidate_windows(base: &WindowOptions) -> Vec<WindowOptions> {
+    let mut out = Vec::new();
+    for half_width_s in [0.5, 0.25] {
+        for (p, o, v) in [(1.0, 1.0, 0.5), (1.0, 0.5, 1.0)] {
+            out.push(WindowOptions {
+                half_width_s,
+                position_weight: p,
+                orientation_weight: o,
+                velocity_weight: v,
+                ..*base
+            });
+        }
+    }
+    out
+}
+const CANDIDATE_K: [usize; 3] = [4, 8, 16];
+const CANDIDATE_SMOOTHING_S: [f32; 3] = [0.0, 0.05, 0.1];
+
+/// Tunes the per-frame method on the segments of `index`'s hand that `keeps` keeps (a
+/// cross-validation fold tunes on its own kept segments only, so its choice never sees
+/// its held-out items). `base` gives what is not tuned (restriction, stride, samples).
+/// With fewer than two units to hold out, `base` is returned untried.
+pub fn tune_frames<B: Backend>(
+    index: &HandIndex<'_, B>,
+    base: FrameOptions,
+    keeps: impl Fn(u32) -> bool,
+    options: &TuneOptions,
+) -> Result<FrameTuning, EstimateError> {
+    let windows = candidate_windows(&base.window);
+    let first = index.library_frames(&windows[0])?;
+    let kept: Vec<bool> = first.segment.iter().map(|&g| keeps(g)).collect();
+    let (held_out, unit_of_row) = held_out_units(&first, &kept, options);
+    let units = unit_of_row.iter().filter(|&&u| u != NO_UNIT).max();
+    let mut tuning = FrameTuning {
+        side: index.side(),
+        chosen: base,
+        held_out,
+        units: 0,
+        frames: 0,
+        mean_pose_deg: 0.0,
+        trials: Vec::new(),
+    };
+    let joints = first.layout.joints.len();
+    let Some(&last_unit) = units else {
+        return Ok(tuning);
+    };
+    if last_unit < 1 || joints == 0 {
+        return Ok(tuning);
+    }
+    // The scored spans: runs of consecutive rows of the chosen units, guarded and capped.
+    let chosen_units = spread(last_unit as usize + 1, options.units);
+    let mut spans: Vec<(u32, Vec<usize>)> = Vec::new();
+    for &u in &chosen_units {
+        let rows: Vec<usize> = (0..first.rows()).filter(|&r| unit_of_row[r] == u).collect();
+        let fps = first
+            .takes
+            .get(&first.source[rows[0]])
+            .map_or(30.0, |t| t.fps);
+        let guard = if held_out == HeldOut::Block {
+            (options.guard_s * fps).round() as usize
+        } else {
+            0
+        };
+        let cap = (options.unit_s * fps).round().max(1.0) as usize;
+        let mut runs = consecutive_runs(&rows);
+        runs.retain(|r| r.len() > 2 * guard + 2);
+        let mut left = cap;
+        for run in runs {
+            let run = &run[guard..run.len() - guard];
+            let take = run.len().min(left);
+            let from = (run.len() - take) / 2;
+            spans.push((u, run[from..from + take].to_vec()));
+            left -= take;
+            if left == 0 {
+                break;
+            }
+        }
+    }
+    let scored: Vec<usize> = spans.iter().flat_map(|(_, r)| r.iter().copied()).collect();
+    if spans.len() < 2 || scored.is_empty() {
+        return Ok(tuning);
+    }
+    tuning.units = chosen_units.len();
+    tuning.frames = scored.len();
+    // The static baseline: the kept frames' mean pose.
+    let mut mean = vec![Quat::IDENTITY; joints];
+    average_pose(
+        (0..first.rows())
+            .filter(|&r| kept[r])
+            .map(|r| (first.pose(r), 1.0)),
+        joints,
+        &mut mean,
+    );
+    let (sum, n) = scored
+        .iter()
+        .map(|&r| finger_error(&mean, first.pose(r)))
+        .fold((0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    tuning.mean_pose_deg = (sum / n.max(1) as f64) as f32;
+
+    let k_max = *CANDIDATE_K.iter().max().unwrap_or(&16);
+    let exclude: Vec<u32> = spans
+        .iter()
+        .flat_map(|(u, r)| std::iter::repeat_n(*u, r.len()))
+        .collect();
+    let backend = index.backend();
+    for window in windows {
+        let frames = index.library_frames(&window)?;
+        let fit_options = FrameOptions {
+            window,
+            restrict: FrameRestrict::None,
+            ..base
+        };
+        let fit = FrameFit::new(backend, index.library(), frames, fit_options, &keeps, |r| {
+            unit_of_row[r]
+        })?;
+        let found = fit.neighbours_of_rows(backend, &scored, &exclude, k_max)?;
+        for k in CANDIDATE_K {
+            for smoothing_s in CANDIDATE_SMOOTHING_S {
+                let (mut sum, mut n, mut speed) = (0.0f64, 0usize, (0.0f64, 0.0f64));
+                let mut at = 0;
+                for (_, rows) in &spans {
+                    let part = found.slice(at, rows.len());
+                    at += rows.len();
+                    let predicted = fit.poses(&part, k, smoothing_s);
+                    let truth: Vec<Quat> =
+                        rows.iter().flat_map(|&r| first.pose(r)).copied().collect();
+                    let (s, c) = finger_error(&predicted, &truth);
+                    sum += s;
+                    n += c;
+                    speed.0 += turning(&predicted, joints);
+                    speed.1 += turning(&truth, joints);
+                }
+                tuning.trials.push(Trial {
+                    window,
+                    k,
+                    smoothing_s,
+                    error_deg: (sum / n.max(1) as f64) as f32,
+                    speed_ratio: if speed.1 > 0.0 {
+                        (speed.0 / speed.1) as f32
+                    } else {
+                        0.0
+                    },
+                });
+            }
+        }
+    }
+    if let Some(best) = choose(&tuning.trials, options.speed_range) {
+        tuning.chosen = FrameOptions {
+            window: best.window,
+            k: best.k,
+            smoothing_s: best.smoothing_s,
+            ..base
+        };
+    }
+    Ok(tuning)
+}
+
+/// Tunes the per-frame method for every hand of `library` on all of it and stores the
+/// choices in its build settings (what `fmgpu index` does; `estimate` and `synth` read them).
+pub fn tune_library<B: Backend>(
+    backend: &B,
+    library: &mut crate::library::Library,
+    base: FrameOptions,
+) -> Result<Vec<FrameTuning>, EstimateError> {
+    let mut tunings = Vec::new();
+    for side in HandSide::ALL {
+        if !library.segments.iter().any(|s| s.side == side) {
+            continue;
+        }
+        let index = HandIndex::new(backend, library, side, 0.0)?;
+        tunings.push(tune_frames(
+            &index,
+            base,
+            |_| true,
+            &TuneOptions::default(),
+        )?);
+    }
+    library.build.frame_tuning = tunings.clone();
+    Ok(tunings)
+}
+
+/// The most accurate trial whose speed ratio is in `range`; when none is, the one whose
+/// speed ratio is closest to the range (a frozen or jittering hand is not a choice).
+fn choose(trials: &[Trial], (lo, hi): (f32, f32)) -> Option<Trial> {
+    let off_range = |t: &Trial| {
+        if t.speed_ratio < lo {
+            (lo / t.speed_ratio.max(1e-6)).ln()
+        } else if t.speed_ratio > hi {
+            (t.speed_ratio / hi).ln()
+        } else {
+            0.0
+        }
+    };
+    trials.iter().copied().min_by(|a, b| {
+        off_range(a)
+            .total_cmp(&off_range(b))
+            .then(a.error_deg.total_cmp(&b.error_deg))
+    })
+}
+
+/// Marks rows that are not kept.
+const NO_UNIT: u32 = u32::MAX;
+
+/// Every kept row's held-out unit (`NO_UNIT` for the others): its source take when the
+/// kept rows come from at least `min_takes` takes, else its block of `block_s` seconds.
+fn held_out_units(
+    frames: &super::frames::LibraryFrames,
+    kept: &[bool],
+    options: &TuneOptions,
+) -> (HeldOut, Vec<u32>) {
+    let mut sources: Vec<u32> = (0..frames.rows())
+        .filter(|&r| kept[r])
+        .map(|r| frames.source[r])
+        .collect();
+    sources.sort_unstable();
+    sources.dedup();
+    let held_out = if sources.len() >= options.min_takes.max(2) {
+        HeldOut::Take
+    } else {
+        HeldOut::Block
+    };
+    let mut ids: BTreeMap<(u32, usize), u32> = BTreeMap::new();
+    let unit_of_row = (0..frames.rows())
+        .map(|r| {
+            if !kept[r] {
+                return NO_UNIT;
+            }
+            let source = frames.source[r];
+            let block = match (held_out, frames.takes.get(&source)) {
+                (HeldOut::Block, Some(t)) => {
+                    let block_rows = (options.block_s * t.fps).round().max(1.0) as usize;
+                    (r - t.first_row) / block_rows
+                }
+                _ => 0,
+            };
+            let next = ids.len() as u32;
+            *ids.entry((source, block)).or_insert(next)
+        })
+        .collect();
+    (held_out, unit_of_row)
+}
+
+/// `wanted` of `0..n`, spread evenly (all of them when `wanted >= n`).
+fn spread(n: usize, wanted: usize) -> Vec<u32> {
+    if wanted >= n {
+        return (0..n as u32).collect();
+    }
+    (0..wanted).map(|i| (i * n / wanted) as u32).collect()
+}
+
+/// `rows` (ascending) cut where they stop being consecutive.
+fn consecutive_runs(rows: &[usize]) -> Vec<Vec<usize>> {
+    let mut runs: Vec<Vec<usize>> = Vec::new();
+    for &r in rows {
+        match runs.last_mut() {
+            Some(run) if run.last().map(|&l| l + 1) == Some(r) => run.push(r),
+            _ => runs.push(vec![r]),
+        }
+    }
+    runs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trial(error_deg: f32, speed_ratio: f32) -> Trial {
+        Trial {
+            window: WindowOptions::default(),
+            k: 8,
+            smoothing_s: 0.0,
+            error_deg,
+            speed_ratio,
+        }
+    }
+
+    #[test]
+    fn the_choice_is_the_most_accurate_lively_one() {
+        let trials = [trial(5.0, 0.3), trial(6.0, 0.9), trial(6.5, 1.0)];
+        assert_eq!(choose(&trials, (0.6, 1.5)), Some(trials[1]));
+        // None in range: the nearest to it, not the most accurate.
+        let frozen = [trial(5.0, 0.2), trial(7.0, 0.5)];
+        assert_eq!(choose(&frozen, (0.6, 1.5)), Some(frozen[1]));
+    }
+
+    #[test]
+    fn spread_and_runs() {
+        assert_eq!(spread(10, 4), vec![0, 2, 5, 7]);
+        assert_eq!(spread(3, 8), vec![0, 1, 2]);
+        assert_eq!(
+            consecutive_runs(&[1, 2, 3, 7, 8, 10]),
+            vec![vec![1, 2, 3], vec![7, 8], vec![10]]
+        );
+    }
+}

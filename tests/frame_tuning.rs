@@ -1,0 +1,148 @@
+//! The per-frame method's self-tuning: a cross-validation fold's choice is exactly the
+//! choice made on a library that never had the fold's held-out file (so it cannot have seen
+//! it), a fold never reads the library's stored choice, and the stored choice survives the
+//! library file and is what a user's estimator runs with.
+use fmgpu::cpu::CpuBackend;
+use fmgpu::estimate::frames::FrameOptions;
+use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, FrameTune, HandIndex, Method};
+use fmgpu::estimate::tune::{tune_frames, tune_library, TuneOptions};
+use fmgpu::library::build::{build_library, BuildOptions, LabelSource};
+use fmgpu::library::Library;
+use fmgpu::mocap::HandSide;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+fn mini() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets_mini")
+}
+
+/// Every third committed clip (21 files of all 8 types), in name order.
+fn inputs() -> Vec<PathBuf> {
+    let mut inputs: Vec<PathBuf> = std::fs::read_dir(mini().join("gestures"))
+        .expect("datasets_mini/gestures")
+        .map(|e| e.expect("entry").path())
+        .collect();
+    inputs.sort();
+    inputs.into_iter().step_by(3).collect()
+}
+
+fn build(inputs: &[PathBuf]) -> Library {
+    let labels = LabelSource::from_csv(&mini().join("labels.csv")).expect("labels.csv");
+    let (lib, report) = build_library(
+        &CpuBackend::new(),
+        inputs,
+        &labels,
+        &BuildOptions::default(),
+        &|_, _| {},
+    )
+    .expect("build");
+    assert!(report.failed.is_empty(), "{:?}", report.failed);
+    lib
+}
+
+#[test]
+fn a_folds_tuning_is_the_tuning_of_a_library_without_its_held_out_file() {
+    let backend = CpuBackend::new();
+    let all = inputs();
+    let held_out = 4;
+    let full = build(&all);
+    let mut rest_inputs = all.clone();
+    let removed = rest_inputs.remove(held_out);
+    let rest = build(&rest_inputs);
+    let source = full
+        .sources
+        .iter()
+        .position(|s| Path::new(s).file_name() == removed.file_name())
+        .expect("held-out source") as u32;
+
+    let side = HandSide::Right;
+    let base = FrameOptions::default();
+    let options = TuneOptions::default();
+    let full_index = HandIndex::new(&backend, &full, side, 0.0).expect("index");
+    let fold = tune_frames(
+        &full_index,
+        base,
+        |g| full.segments[g as usize].source != source,
+        &options,
+    )
+    .expect("fold tuning");
+    let rest_index = HandIndex::new(&backend, &rest, side, 0.0).expect("index");
+    let reference = tune_frames(&rest_index, base, |_| true, &options).expect("tuning");
+
+    // 4 windows × 3 k × 3 smoothings, each scored on held-out takes.
+    assert_eq!(fold.trials.len(), 36);
+    assert!(fold.units >= 2 && fold.frames > 100, "{fold:?}");
+    assert_eq!(
+        fold, reference,
+        "the fold's tuning saw something of its held-out file"
+    );
+    // And holding the file out changes what is measured (the test can fail).
+    let with_it = tune_frames(&full_index, base, |_| true, &options).expect("tuning");
+    assert_ne!(with_it.trials, fold.trials);
+
+    // The choice is the most accurate trial whose speed ratio is in range.
+    let (lo, hi) = options.speed_range;
+    let chosen = fold.chosen_trial().expect("chosen trial");
+    let lively = |t: &&fmgpu::estimate::tune::Trial| (lo..=hi).contains(&t.speed_ratio);
+    if let Some(best) = fold
+        .trials
+        .iter()
+        .filter(lively)
+        .min_by(|a, b| a.error_deg.total_cmp(&b.error_deg))
+    {
+        assert_eq!(chosen, best);
+    }
+    assert!(
+        chosen.error_deg < fold.mean_pose_deg,
+        "{chosen:?} vs {fold:?}"
+    );
+}
+
+#[test]
+fn the_stored_choice_round_trips_and_only_a_whole_library_fit_reads_it() {
+    let backend = CpuBackend::new();
+    let mut lib = build(&inputs());
+    let tunings = tune_library(&backend, &mut lib, FrameOptions::default()).expect("tune");
+    assert_eq!(tunings.len(), 2, "both hands have fingers");
+    // A stored choice no tuning would make, so reading it is visible.
+    let mut stored = lib.build.frame_tuning.clone();
+    for t in &mut stored {
+        t.chosen.k = 3;
+        t.chosen.smoothing_s = 0.2;
+    }
+    lib.build.frame_tuning = stored.clone();
+    let dir = std::env::temp_dir().join(format!("fmgpu-tuning-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("lib.fmlib");
+    lib.save(&path).expect("save");
+    let loaded = Library::load(&path).expect("load");
+    std::fs::remove_dir_all(&dir).ok();
+    assert_eq!(loaded.build.frame_tuning, stored);
+
+    let options = EstimateOptions {
+        method: Method::Frames,
+        frames_tune: FrameTune::Stored,
+        ..EstimateOptions::default()
+    };
+    let side = HandSide::Right;
+    let user = Estimator::new(&backend, &loaded, side, options).expect("fit");
+    let fit = user.frames.as_ref().expect("frame fit");
+    assert_eq!((fit.options.k, fit.options.smoothing_s), (3, 0.2));
+
+    // A fold (something held out) tunes on what it keeps instead.
+    let index = Arc::new(HandIndex::new(&backend, &loaded, side, 0.0).expect("index"));
+    let fold = Estimator::with_index(Arc::clone(&index), options, |g| {
+        loaded.segments[g as usize].source != 0
+    })
+    .expect("fold fit");
+    let tuned = fold.tuning.as_ref().expect("the fold tuned");
+    let reference = tune_frames(
+        &index,
+        FrameOptions::default(),
+        |g| loaded.segments[g as usize].source != 0,
+        &TuneOptions::default(),
+    )
+    .expect("tuning");
+    assert_eq!(tuned, &reference);
+    assert_eq!(fold.frames.as_ref().expect("fit").options, reference.chosen);
+}
