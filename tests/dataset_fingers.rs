@@ -4,8 +4,7 @@
 mod dataset_support;
 
 use dataset_support::*;
-use fmgpu::mocap::{local_transform, Bvh, Channel};
-use glam::DQuat;
+use fmgpu::mocap::Channel;
 
 /// Active ranges of motion of the finger joints (degrees; Hume et al. 1990, with a little
 /// knuckle hyperextension allowed): knuckle flexion, knuckle abduction, middle joint,
@@ -19,28 +18,6 @@ const THUMB_MAX: f64 = 80.0;
 /// Fastest finger joint motion allowed: 720°/s, 12° a frame at 60 fps. Fast finger flicks
 /// reach about that; anything faster in a gesture would be a pop.
 const MAX_DEG_PER_S: f64 = 720.0;
-
-fn channel(bvh: &Bvh, joint: usize, c: Channel) -> Vec<f64> {
-    let j = &bvh.skeleton.joints[joint];
-    let k = j.channels.iter().position(|x| *x == c).expect("channel");
-    (0..bvh.motion.num_frames)
-        .map(|f| bvh.motion.frame(f)[j.first_channel + k] as f64)
-        .collect()
-}
-
-/// The joint's local rotation per frame, composed by the crate's forward kinematics (not by
-/// the generator's own conversion).
-fn local_rotations(bvh: &Bvh, joint: usize) -> Vec<DQuat> {
-    let j = &bvh.skeleton.joints[joint];
-    (0..bvh.motion.num_frames)
-        .map(|f| {
-            local_transform(j, bvh.motion.frame(f))
-                .rotation
-                .as_dquat()
-                .normalize()
-        })
-        .collect()
-}
 
 #[test]
 fn finger_angles_stay_in_anatomical_ranges() {

@@ -18,6 +18,7 @@ fn small(seed: u64) -> DatasetConfig {
         reps: 2,
         freeform: 1,
         fps: 60.0,
+        ..DatasetConfig::default()
     }
 }
 
@@ -126,6 +127,7 @@ fn other_seeds_keep_the_speed_design() {
             reps: 10,
             freeform: 3,
             fps: 60.0,
+            ..DatasetConfig::default()
         };
         let (takes, _) = generate(&config).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
         assert_eq!(takes.len(), 83);
@@ -193,6 +195,7 @@ fn take_list_names_and_extra_strokes() {
         reps: 200,
         freeform: 30,
         fps: 60.0,
+        ..DatasetConfig::default()
     };
     let list = take_list(&big);
     assert_eq!(list.len(), 1630);
@@ -237,6 +240,12 @@ fn bad_configurations_are_refused() {
         reps: 1_000_000,
         ..DatasetConfig::default()
     }));
+    for types in [0, fmgpu::dataset::HARD_MAX_TYPES + 1] {
+        assert!(refused(DatasetConfig {
+            preset: fmgpu::dataset::Preset::Hard { types },
+            ..DatasetConfig::hard()
+        }));
+    }
     let spec = fmgpu::dataset::TakeSpec::Gesture {
         gesture: fmgpu::dataset::GestureType::Ok,
         rep: 0,
@@ -272,6 +281,7 @@ fn gen_dataset_command_writes_the_library_output() {
         reps: 1,
         freeform: 0,
         fps: 60.0,
+        ..DatasetConfig::default()
     };
     let (takes, m) = generate(&config).expect("generate");
     assert_eq!(takes.len(), 8);

@@ -1,10 +1,10 @@
-//! The committed `datasets_mini/` is exactly what the generator writes for its recorded
-//! configuration: regenerated into a temporary folder and compared byte for byte, so the
-//! generator and the data cannot drift apart.
+//! The committed `datasets_mini/` (and its small hard set, `datasets_mini/hard/`) is exactly
+//! what the generator writes for its recorded configuration: regenerated into a temporary
+//! folder and compared byte for byte, so the generator and the data cannot drift apart.
 mod dataset_support;
 
-use dataset_support::{committed_config, committed_dir};
-use fmgpu::dataset::{write_dataset, DatasetConfig};
+use dataset_support::{committed_config, committed_dir, committed_hard_dir, recorded_config};
+use fmgpu::dataset::{write_dataset, DatasetConfig, Preset};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
@@ -34,14 +34,14 @@ fn files_below(dir: &Path) -> Vec<(String, u64)> {
     out
 }
 
-#[test]
-fn committed_dataset_regenerates_byte_for_byte() {
-    let config = committed_config();
-    // The committed data is the documented default (`fmgpu gen-dataset --out datasets_mini`).
-    assert_eq!(config, DatasetConfig::default());
-    let out = temp_dir("regen");
-    let manifest = write_dataset(&out, &config, &|_| {}).expect("generate");
-    let committed = committed_dir();
+/// Regenerates `config` into a temporary folder and compares it with `committed` byte for
+/// byte; BVH files below `committed` other than those it writes (outside `skip`) are stale.
+fn regenerates_exactly(config: &DatasetConfig, committed: &Path, skip: Option<&str>, how: &str) {
+    let tag = committed
+        .file_name()
+        .map_or("x".into(), |n| n.to_string_lossy().into_owned());
+    let out = temp_dir(&format!("regen-{tag}"));
+    let manifest = write_dataset(&out, config, &|_| {}).expect("generate");
 
     let mut generated: BTreeSet<String> = manifest.files.iter().map(|f| f.file.clone()).collect();
     generated.insert("labels.json".into());
@@ -56,27 +56,66 @@ fn committed_dataset_regenerates_byte_for_byte() {
                 .zip(&b)
                 .position(|(x, y)| x != y)
                 .unwrap_or(a.len().min(b.len()));
-            panic!(
-                "{name} differs from its regeneration at byte {at} (regenerate with \
-                 `fmgpu gen-dataset --out datasets_mini`)"
-            );
+            panic!("{name} differs from its regeneration at byte {at} (regenerate with `{how}`)");
         }
     }
     // Nothing stale: every committed BVH is one the generator writes.
-    for (name, _) in files_below(&committed) {
-        if name.ends_with(".bvh") {
-            assert!(generated.contains(&name), "stale {name} in datasets_mini");
+    for (name, _) in files_below(committed) {
+        if name.ends_with(".bvh") && !skip.is_some_and(|s| name.starts_with(s)) {
+            assert!(
+                generated.contains(&name),
+                "stale {name} in {}",
+                committed.display()
+            );
         }
     }
     std::fs::remove_dir_all(&out).expect("clean up");
 }
 
 #[test]
+fn committed_dataset_regenerates_byte_for_byte() {
+    let config = committed_config();
+    // The committed data is the documented default (`fmgpu gen-dataset --out datasets_mini`).
+    assert_eq!(config, DatasetConfig::default());
+    regenerates_exactly(
+        &config,
+        &committed_dir(),
+        Some("hard/"),
+        "fmgpu gen-dataset --out datasets_mini",
+    );
+}
+
+#[test]
+fn committed_hard_set_regenerates_byte_for_byte() {
+    let config = recorded_config(&committed_hard_dir());
+    // As `datasets_mini/README.md` documents it.
+    let documented = DatasetConfig {
+        reps: 1,
+        freeform: 0,
+        preset: Preset::Hard { types: 3 },
+        ..DatasetConfig::hard()
+    };
+    assert_eq!(config, documented);
+    regenerates_exactly(
+        &config,
+        &committed_hard_dir(),
+        None,
+        "fmgpu gen-dataset --preset hard --types 3 --reps 1 --freeform 0 --out datasets_mini/hard",
+    );
+}
+
+#[test]
 fn committed_dataset_fits_the_size_budget() {
     let files = files_below(&committed_dir());
     let total: u64 = files.iter().map(|f| f.1).sum();
-    let bvh = files.iter().filter(|f| f.0.ends_with(".bvh")).count();
-    assert_eq!(bvh, 64 + 3, "64 gesture clips and 3 free-form takes");
+    let bvh = |hard: bool| {
+        files
+            .iter()
+            .filter(|f| f.0.ends_with(".bvh") && f.0.starts_with("hard/") == hard)
+            .count()
+    };
+    assert_eq!(bvh(false), 64 + 3, "64 gesture clips and 3 free-form takes");
+    assert_eq!(bvh(true), 3, "the small hard set's 3 clips");
     assert!(
         total <= 10 * 1000 * 1000,
         "datasets_mini holds {total} bytes"

@@ -45,8 +45,20 @@ impl Profile {
     }
 }
 
+/// How much of the speed design a plan must meet.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum SpeedDesign {
+    /// Everything: boundary peaks stand out and strokes stay slow, so the reference
+    /// segmentation finds exactly the designed peaks (the paper-like preset).
+    Clean,
+    /// Still rests, slow idle hands, spaced peaks and reachable targets only: strokes may
+    /// be the fastest part of a gesture, as in real takes (the hard preset).
+    Loose,
+}
+
 /// Why `plan` misses its design, or `None` when it meets it.
-pub(crate) fn problem(plan: &TakePlan, geom: &ArmGeometry) -> Option<String> {
+pub(crate) fn problem(plan: &TakePlan, geom: &ArmGeometry, design: SpeedDesign) -> Option<String> {
+    let clean = design == SpeedDesign::Clean;
     for (side, hand) in ["left", "right"].iter().zip(&plan.hands) {
         let p = Profile::new(hand, plan.duration);
         let max = p.speed.iter().copied().fold(0.0, f64::max);
@@ -58,11 +70,8 @@ pub(crate) fn problem(plan: &TakePlan, geom: &ArmGeometry) -> Option<String> {
             for &(_, m) in &g.peaks {
                 let mv = &hand.arm.moves[m];
                 let (v, t) = p.max_in(mv.t0, mv.t1);
-                if v < PEAK_MIN_RATIO * max {
-                    return Some(format!(
-                        "{side} {} peak {v:.1} of {max:.1} cm/s",
-                        g.gesture.name()
-                    ));
+                if clean && v < PEAK_MIN_RATIO * max {
+                    return Some(format!("{side} {} peak {v:.1} of {max:.1} cm/s", g.label));
                 }
                 peak_times.push(t);
             }
@@ -73,7 +82,7 @@ pub(crate) fn problem(plan: &TakePlan, geom: &ArmGeometry) -> Option<String> {
                 .filter(|mv| mv.kind == MoveKind::ExtraStroke)
                 .map(|mv| (mv.t0, mv.t1))
                 .collect();
-            for &(phase, t0, t1) in &g.phases {
+            for &(phase, t0, t1) in g.phases.iter().filter(|_| clean) {
                 if !matches!(
                     phase,
                     Phase::PreStrokeHold | Phase::Stroke | Phase::PostStrokeHold
@@ -88,8 +97,7 @@ pub(crate) fn problem(plan: &TakePlan, geom: &ArmGeometry) -> Option<String> {
                     if p.speed[i] > STROKE_MAX_RATIO * max {
                         return Some(format!(
                             "{side} {} stroke at {:.1} of {max:.1} cm/s",
-                            g.gesture.name(),
-                            p.speed[i]
+                            g.label, p.speed[i]
                         ));
                     }
                 }

@@ -70,7 +70,7 @@ impl GestureType {
 
 /// Which hands take part.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Hands {
+pub(crate) enum Hands {
     Right,
     /// Both hands, mirror images of each other.
     Both,
@@ -80,23 +80,23 @@ enum Hands {
 
 /// What the fingers do at a stroke step.
 #[derive(Clone, Copy, Debug)]
-enum Fingers {
-    Shape(Shape),
+pub(crate) enum Fingers {
+    Pose(HandPose),
     /// Thumb–index gap of a pinch or ring, re-solved (cm).
     Gap(f64),
 }
 
 /// One movement of a stroke, relative to the stroke's start key.
 #[derive(Clone, Copy, Debug)]
-struct Step {
-    delta: ArmDelta,
-    dur: f64,
-    bulge: DVec3,
-    fingers: Option<Fingers>,
+pub(crate) struct Step {
+    pub delta: ArmDelta,
+    pub dur: f64,
+    pub bulge: DVec3,
+    pub fingers: Option<Fingers>,
 }
 
 impl Step {
-    fn to(pos: [f64; 3], dur: f64) -> Step {
+    pub fn to(pos: [f64; 3], dur: f64) -> Step {
         Step {
             delta: ArmDelta {
                 pos: DVec3::from(pos),
@@ -107,59 +107,68 @@ impl Step {
             fingers: None,
         }
     }
-    fn swivel(mut self, v: f64) -> Step {
+    pub fn swivel(mut self, v: f64) -> Step {
         self.delta.swivel = v;
         self
     }
-    fn twist(mut self, v: f64) -> Step {
+    pub fn twist(mut self, v: f64) -> Step {
         self.delta.twist = v;
         self
     }
-    fn flex(mut self, v: f64) -> Step {
+    pub fn flex(mut self, v: f64) -> Step {
         self.delta.flex = v;
         self
     }
-    fn dev(mut self, v: f64) -> Step {
+    pub fn dev(mut self, v: f64) -> Step {
         self.delta.dev = v;
         self
     }
-    fn elev(mut self, v: f64) -> Step {
+    pub fn elev(mut self, v: f64) -> Step {
         self.delta.elev = v;
         self
     }
-    fn bulge(mut self, b: [f64; 3]) -> Step {
+    pub fn bulge(mut self, b: [f64; 3]) -> Step {
         self.bulge = DVec3::from(b);
         self
     }
-    fn fingers(mut self, f: Fingers) -> Step {
+    pub fn fingers(mut self, f: Fingers) -> Step {
         self.fingers = Some(f);
         self
     }
 }
 
-struct Variant {
-    hands: Hands,
+/// One performed gesture before per-repetition variation: who moves, where the stroke
+/// starts, the hand shape, the stroke's movements and timing, and the body's part.
+#[derive(Clone, Debug)]
+pub(crate) struct Variant {
+    pub hands: Hands,
     /// Stroke start key of the right hand (chest frame).
-    key: ArmKey,
-    shape: Shape,
-    thumb_gap: Option<f64>,
-    steps: Vec<Step>,
+    pub key: ArmKey,
+    /// The hand shape (before a thumb closure).
+    pub shape: HandPose,
+    pub thumb_gap: Option<f64>,
+    pub steps: Vec<Step>,
     /// How many times the step list is performed: (fewest, most).
-    cycles: (usize, usize),
-    prep: f64,
-    retraction: f64,
-    prep_bulge: DVec3,
-    retraction_bulge: DVec3,
+    pub cycles: (usize, usize),
+    pub prep: f64,
+    pub retraction: f64,
+    pub prep_bulge: DVec3,
+    pub retraction_bulge: DVec3,
     /// Direction of an extra stroke (normalised; its length is set by the speed it needs).
-    extra: DVec3,
+    pub extra: DVec3,
     /// Spine offsets while engaged, and head offsets during the stroke (Z, X, Y degrees).
-    lean: [f64; 3],
-    head: [f64; 3],
+    pub lean: [f64; 3],
+    pub head: [f64; 3],
     /// For `RightOntoLeft`: the left hand's key (as a mirrored right-hand key) and shape.
-    support: Option<(ArmKey, Shape)>,
+    pub support: Option<(ArmKey, HandPose)>,
+    /// `None`: the stroke is slowed under [`STROKE_BUDGET`] of its boundary peaks (the
+    /// paper-like design). `Some(v)`: its fastest movement peaks at about `v` times the
+    /// slower boundary peak (scaled by [`Performance::vigor`]), so `v` near or above 1
+    /// makes the stroke the fastest part of the gesture, as it often is in real takes.
+    pub vigor: Option<f64>,
 }
 
-fn key(pos: [f64; 3], swivel: f64, twist: f64, flex: f64, dev: f64) -> ArmKey {
+pub(crate) fn key(pos: [f64; 3], swivel: f64, twist: f64, flex: f64, dev: f64) -> ArmKey {
     ArmKey {
         pos: DVec3::from(pos),
         swivel,
@@ -171,11 +180,12 @@ fn key(pos: [f64; 3], swivel: f64, twist: f64, flex: f64, dev: f64) -> ArmKey {
     }
 }
 
-fn variant(g: GestureType, v: usize) -> Variant {
+/// The paper-like gesture library: variant `v` of type `g`.
+pub(crate) fn variant(g: GestureType, v: usize) -> Variant {
     let base = Variant {
         hands: Hands::Right,
         key: key([-15.0, -8.0, 30.0], 15.0, 0.0, 0.0, 0.0),
-        shape: Shape::Relaxed,
+        shape: Shape::Relaxed.pose(),
         thumb_gap: None,
         steps: Vec::new(),
         cycles: (1, 1),
@@ -187,6 +197,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         lean: [0.0, 1.0, -1.0],
         head: [0.0, 0.0, 0.0],
         support: None,
+        vigor: None,
     };
     use GestureType as G;
     // Keys and stroke changes below were set by solving, per key, the forearm roll and wrist
@@ -196,7 +207,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // Attention: the index raised at face height, palm forward-inwards, lifted once more.
         (G::Attention, 0) => Variant {
             key: key([-24.0, 19.0, 20.0], 15.0, -45.0, -25.0, -15.0),
-            shape: Shape::Point,
+            shape: Shape::Point.pose(),
             steps: vec![
                 Step::to([-0.5, 4.5, 2.0], 0.4).flex(-6.0),
                 Step::to([0.0, 2.5, 1.5], 0.34).flex(-3.0),
@@ -213,7 +224,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // side from the wrist.
         (G::Attention, _) => Variant {
             key: key([-24.0, 19.0, 20.0], 15.0, -45.0, -30.0, -15.0),
-            shape: Shape::FlatOpen,
+            shape: Shape::FlatOpen.pose(),
             steps: vec![
                 Step::to([1.5, 0.0, 0.0], 0.24).dev(18.0),
                 Step::to([-1.0, 0.3, 0.0], 0.24).dev(-10.0),
@@ -231,11 +242,11 @@ fn variant(g: GestureType, v: usize) -> Variant {
         (G::Big, 0) => Variant {
             hands: Hands::Both,
             key: key([-10.0, -4.0, 30.0], 15.0, 15.0, -35.0, -10.0),
-            shape: Shape::SpreadRelaxed,
+            shape: Shape::SpreadRelaxed.pose(),
             steps: vec![Step::to([-15.0, 3.0, -4.0], 1.0)
                 .dev(-5.0)
                 .bulge([-1.0, 2.5, 3.0])
-                .fingers(Fingers::Shape(Shape::Spread))],
+                .fingers(Fingers::Pose(Shape::Spread.pose()))],
             extra: DVec3::new(-1.0, 0.2, 0.0),
             lean: [0.0, -1.5, 0.0],
             head: [0.0, -2.0, 0.0],
@@ -245,7 +256,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // a wide arc, opening to face forward.
         (G::Big, _) => Variant {
             key: key([-12.0, -2.0, 30.0], 20.0, 5.0, -35.0, -15.0),
-            shape: Shape::Spread,
+            shape: Shape::Spread.pose(),
             steps: vec![Step::to([-15.0, 3.0, -6.0], 1.0)
                 .twist(-5.0)
                 .flex(-10.0)
@@ -258,7 +269,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // Small: thumb and index nearly touching, palm up-inwards, shaken twice or thrice.
         (G::Small, 0) => Variant {
             key: key([-13.0, 0.0, 29.0], 15.0, 65.0, -30.0, 15.0),
-            shape: Shape::Pinch,
+            shape: Shape::Pinch.pose(),
             thumb_gap: Some(2.2),
             steps: vec![
                 Step::to([0.0, -1.5, 2.5], 0.22).fingers(Fingers::Gap(1.6)),
@@ -272,7 +283,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         (G::Small, _) => Variant {
             hands: Hands::Both,
             key: key([-6.5, -6.0, 30.0], 10.0, 10.0, -35.0, 5.0),
-            shape: Shape::Flat,
+            shape: Shape::Flat.pose(),
             steps: vec![
                 Step::to([2.5, 0.0, 0.0], 0.45),
                 Step::to([2.0, -1.2, 1.2], 0.28),
@@ -284,7 +295,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // Turn: palm inwards-down, the forearm rolls back and forth, fingers curled.
         (G::Turn, 0) => Variant {
             key: key([-16.0, -6.0, 31.0], 15.0, -15.0, -20.0, -15.0),
-            shape: Shape::Curl,
+            shape: Shape::Curl.pose(),
             steps: vec![
                 Step::to([-1.0, 1.0, 1.0], 0.28).twist(45.0).flex(-8.0),
                 Step::to([0.5, -1.0, 0.0], 0.3).twist(-25.0).flex(6.0),
@@ -296,7 +307,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // Turn as a knob: palm down, one wide supination to palm-inwards, a small return.
         (G::Turn, _) => Variant {
             key: key([-13.0, -9.0, 33.0], 25.0, -65.0, -10.0, -20.0),
-            shape: Shape::Curl,
+            shape: Shape::Curl.pose(),
             steps: vec![
                 Step::to([0.5, 0.5, 0.0], 0.55).twist(85.0).dev(8.0),
                 Step::to([0.3, 0.3, 0.0], 0.3).twist(70.0).dev(5.0),
@@ -307,7 +318,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // Wipe: flat hand, palm down, fingers forward-inwards, sweeping out sideways.
         (G::Wipe, 0) => Variant {
             key: key([-3.0, -13.0, 30.0], 40.0, -55.0, -15.0, -20.0),
-            shape: Shape::Flat,
+            shape: Shape::Flat.pose(),
             steps: vec![Step::to([-16.0, -1.0, -2.5], 1.0)
                 .twist(5.0)
                 .flex(-5.0)
@@ -322,7 +333,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // pointing across, wiping out to the temple.
         (G::Wipe, 1) => Variant {
             key: key([-12.0, 42.0, 13.0], 50.0, 88.0, -10.0, -20.0),
-            shape: Shape::Flat,
+            shape: Shape::Flat.pose(),
             steps: vec![Step::to([-12.0, 1.0, -2.0], 0.85)
                 .flex(30.0)
                 .dev(20.0)
@@ -342,13 +353,13 @@ fn variant(g: GestureType, v: usize) -> Variant {
         (G::Wipe, _) => Variant {
             hands: Hands::RightOntoLeft,
             key: key([-2.0, -7.0, 23.0], 35.0, -60.0, 5.0, -25.0),
-            shape: Shape::Flat,
+            shape: Shape::Flat.pose(),
             steps: vec![Step::to([2.5, -1.0, 14.0], 0.75).bulge([0.0, -1.0, 0.0])],
             extra: DVec3::new(0.2, 0.0, 1.0),
             head: [0.0, 4.0, 0.0],
             support: Some((
                 key([-4.0, -14.0, 27.0], -10.0, 85.0, 10.0, 5.0),
-                Shape::FlatOpen,
+                Shape::FlatOpen.pose(),
             )),
             ..base
         },
@@ -357,11 +368,11 @@ fn variant(g: GestureType, v: usize) -> Variant {
         (G::DoubtShrug, 0) => Variant {
             hands: Hands::Both,
             key: key([-27.0, -19.0, 24.0], -15.0, 88.0, 15.0, 15.0),
-            shape: Shape::SpreadRelaxed,
+            shape: Shape::SpreadRelaxed.pose(),
             steps: vec![Step::to([-3.5, 3.5, 1.0], 0.6)
                 .elev(10.0)
                 .flex(-10.0)
-                .fingers(Fingers::Shape(Shape::Spread))],
+                .fingers(Fingers::Pose(Shape::Spread.pose()))],
             prep: 0.42,
             prep_bulge: DVec3::new(-3.0, 0.0, 3.0),
             retraction_bulge: DVec3::new(-2.0, 0.0, 2.0),
@@ -374,7 +385,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         (G::DoubtShrug, _) => Variant {
             hands: Hands::Both,
             key: key([-26.0, -26.0, 18.0], -15.0, 88.0, 25.0, 15.0),
-            shape: Shape::SpreadRelaxed,
+            shape: Shape::SpreadRelaxed.pose(),
             steps: vec![Step::to([-2.0, 2.2, 0.5], 0.5).elev(7.0)],
             prep: 0.36,
             retraction: 0.5,
@@ -389,7 +400,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // forward (the elbow tucks in to help the forearm's roll).
         (G::PalmPresentation, 0) => Variant {
             key: key([-15.0, -12.0, 30.0], 10.0, 20.0, -20.0, 5.0),
-            shape: Shape::FlatOpen,
+            shape: Shape::FlatOpen.pose(),
             steps: vec![Step::to([-4.0, 1.0, 7.0], 0.75)
                 .swivel(-20.0)
                 .twist(70.0)
@@ -402,7 +413,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // Presenting to the side: from palm inwards to palm up, out and forward.
         (G::PalmPresentation, _) => Variant {
             key: key([-27.0, -13.0, 20.0], 10.0, -10.0, -20.0, -20.0),
-            shape: Shape::FlatOpen,
+            shape: Shape::FlatOpen.pose(),
             steps: vec![Step::to([-7.0, 3.0, 4.0], 0.8)
                 .swivel(-20.0)
                 .twist(98.0)
@@ -415,7 +426,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // OK: the ring held up, palm inwards-forward, fingers up; one precise beat.
         (G::Ok, 0) => Variant {
             key: key([-15.0, 2.0, 28.0], 20.0, -10.0, -50.0, 15.0),
-            shape: Shape::Ok,
+            shape: Shape::Ok.pose(),
             thumb_gap: Some(1.3),
             steps: vec![
                 Step::to([0.0, -3.0, 2.0], 0.3),
@@ -427,7 +438,7 @@ fn variant(g: GestureType, v: usize) -> Variant {
         // OK beating the rhythm, held the same way a little lower.
         (G::Ok, _) => Variant {
             key: key([-13.0, -3.0, 30.0], 15.0, -10.0, -50.0, 15.0),
-            shape: Shape::Ok,
+            shape: Shape::Ok.pose(),
             thumb_gap: Some(1.3),
             steps: vec![
                 Step::to([0.0, -2.5, 1.5], 0.2),
@@ -438,6 +449,64 @@ fn variant(g: GestureType, v: usize) -> Variant {
             ..base
         },
     }
+}
+
+/// How a gesture is performed, per repetition: the ranges its random variation is drawn
+/// from and the speed design it follows. [`Performance::EASY`] is the paper-like data set.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Performance {
+    /// Tempo factor (every duration) and stroke size factor, on top of the [`Style`].
+    pub tempo: (f64, f64),
+    pub amplitude: (f64, f64),
+    /// Pre- and post-stroke holds, seconds (× tempo).
+    pub pre_hold: (f64, f64),
+    pub post_hold: (f64, f64),
+    /// Where the gesture is placed: ± this many cm on each axis.
+    pub offset: [f64; 3],
+    /// Orientation variation of the stroke key (see [`jittered`]), degrees.
+    pub key_jitter: f64,
+    /// Hand shape variation per angle, degrees (see [`pose_jitter`]).
+    pub pose_jitter: f64,
+    /// Band of peak wrist speeds of preparations and retractions (cm/s), and the shortest.
+    pub boundary_speed: (f64, f64),
+    pub min_transit: f64,
+    /// When the hand shape starts forming and how long it takes, as fractions of the
+    /// preparation; when the fingers relax and for how long, of the retraction.
+    pub shape_onset: (f64, f64),
+    pub shape_duration: (f64, f64),
+    pub relax_onset: (f64, f64),
+    pub relax_duration: (f64, f64),
+    /// Chance per stroke movement that the fingers change shape during it (by up to
+    /// `stroke_finger_deg` per angle), on top of the variant's own finger moves.
+    pub stroke_finger_change: f64,
+    pub stroke_finger_deg: f64,
+    /// Per-repetition factor on a [`Variant::vigor`].
+    pub vigor: (f64, f64),
+    /// No change of hand shape is quicker than this (s).
+    pub min_finger_move: f64,
+}
+
+impl Performance {
+    /// The paper-like set behind `datasets_mini/`: fixed, so that it regenerates exactly.
+    pub const EASY: Performance = Performance {
+        tempo: (0.8, 1.25),
+        amplitude: (0.8, 1.2),
+        pre_hold: (0.1, 0.28),
+        post_hold: (0.12, 0.35),
+        offset: [3.0, 3.5, 3.0],
+        key_jitter: 7.0,
+        pose_jitter: 4.0,
+        boundary_speed: (100.0, 220.0),
+        min_transit: 0.3,
+        shape_onset: (0.1, 0.3),
+        shape_duration: (0.55, 0.8),
+        relax_onset: (0.1, 0.3),
+        relax_duration: (0.7, 1.1),
+        stroke_finger_change: 0.0,
+        stroke_finger_deg: 0.0,
+        vigor: (1.0, 1.0),
+        min_finger_move: 0.0,
+    };
 }
 
 /// The rest pose of a hand (right-hand key; the left mirrors it).
@@ -504,9 +573,11 @@ pub(crate) struct Style {
 }
 
 /// The gesture to plan into a take.
-pub(crate) struct GestureRequest {
-    pub gesture: GestureType,
-    pub variant: usize,
+pub(crate) struct GestureRequest<'a> {
+    pub spec: &'a Variant,
+    /// The type's and the variant's names, for the labels.
+    pub label: &'a str,
+    pub variant: &'a str,
     /// When the preparation starts, seconds.
     pub start: f64,
     /// Where each hand retracts to (`[left, right]`, right-hand keys) and with which fingers.
@@ -536,9 +607,6 @@ fn reach_scale(distance: f64) -> f64 {
     (distance / 38.0).sqrt().clamp(0.75, 1.15)
 }
 
-/// No preparation or retraction is quicker than this (s): real ones take 0.3–0.8 s.
-const MIN_TRANSIT: f64 = 0.3;
-
 /// The right shoulder joint in the chest frame (rest pose, clavicle at rest).
 static SHOULDER: LazyLock<DVec3> = LazyLock::new(|| {
     let s = humanoid_skeleton();
@@ -560,12 +628,19 @@ const MIN_PARTIAL_RETRACTION: f64 = 20.0;
 /// far above the stroke's own movements, clearly below the preparation and retraction.
 const EXTRA_PEAK_RATIO: f64 = 0.55;
 
-/// Boundary moves (preparation, retraction) peak within this band of wrist speeds (cm/s):
-/// fast enough to stand out of the take, never so fast that a slower gesture's peaks look
-/// weak beside them. Real preparations peak at about 1–2.5 m/s.
-const BOUNDARY_SPEED: (f64, f64) = (100.0, 220.0);
 /// Stroke movements peak below this fraction of their gesture's slower boundary peak.
 const STROKE_BUDGET: f64 = 0.18;
+
+/// No stroke movement of a [`Variant::vigor`] gesture is quicker than this (s).
+const MIN_STROKE_MOVE: f64 = 0.1;
+
+fn shortest_step(steps: &[Step]) -> f64 {
+    steps
+        .iter()
+        .map(|s| s.dur)
+        .fold(f64::INFINITY, f64::min)
+        .max(1e-3)
+}
 
 /// Length of the Bézier path a move follows.
 fn path_length(a: DVec3, b: DVec3, bulge: DVec3) -> f64 {
@@ -579,10 +654,13 @@ fn path_length(a: DVec3, b: DVec3, bulge: DVec3) -> f64 {
         .sum()
 }
 
-/// A move's duration: the library's `base`, pulled into the boundary speed band.
-fn boundary_duration(base: f64, length: f64) -> f64 {
-    let fastest = (min_jerk_peak_speed(length, 1.0) / BOUNDARY_SPEED.1).max(MIN_TRANSIT);
-    let slowest = (min_jerk_peak_speed(length, 1.0) / BOUNDARY_SPEED.0).max(fastest);
+/// A move's duration: the library's `base`, pulled into the boundary speed band
+/// ([`Performance::boundary_speed`]; real preparations peak at about 1–2.5 m/s, and take
+/// at least [`Performance::min_transit`], 0.3–0.8 s).
+fn boundary_duration(perf: &Performance, base: f64, length: f64) -> f64 {
+    let band = perf.boundary_speed;
+    let fastest = (min_jerk_peak_speed(length, 1.0) / band.1).max(perf.min_transit);
+    let slowest = (min_jerk_peak_speed(length, 1.0) / band.0).max(fastest);
     base.clamp(fastest, slowest)
 }
 
@@ -606,33 +684,37 @@ struct Draft {
     boundary: (f64, f64),
 }
 
-/// Plans one gesture into `hands` (`[left, right]`) and `body`, starting at `req.start`.
-/// Returns the time the last involved hand finishes (fingers included).
+/// Plans one gesture into `hands` (`[left, right]`) and `body`, starting at `req.start`,
+/// performed as `perf` says. Returns the time the last involved hand finishes (fingers
+/// included).
 ///
 /// Speeds are set by construction: preparation and retraction peak inside
-/// [`BOUNDARY_SPEED`], stroke movements are slowed until they peak under
-/// [`STROKE_BUDGET`] of the slower of the two, extra strokes peak at [`EXTRA_PEAK_RATIO`] of
-/// the faster. The two hands of a two-handed gesture share the timing.
+/// [`Performance::boundary_speed`]; stroke movements are slowed until they peak under
+/// [`STROKE_BUDGET`] of the slower of the two (or, with a [`Variant::vigor`], timed so the
+/// fastest peaks at that multiple of it); extra strokes peak at [`EXTRA_PEAK_RATIO`] of the
+/// faster. The two hands of a two-handed gesture share the timing.
 pub(crate) fn plan_gesture(
     rng: &mut Rng,
     req: &GestureRequest,
+    perf: &Performance,
     hands: &mut [HandPlan; 2],
     body: &mut BodyPlan,
 ) -> f64 {
-    let spec = variant(req.gesture, req.variant);
+    let spec = req.spec;
     let two = spec.hands != Hands::Right;
-    let k = req.style.tempo * rng.range_f64(0.8, 1.25);
-    let amp = req.style.amplitude * rng.range_f64(0.8, 1.2);
+    let k = req.style.tempo * rng.range_f64(perf.tempo.0, perf.tempo.1);
+    let amp = req.style.amplitude * rng.range_f64(perf.amplitude.0, perf.amplitude.1);
     let cycles = spec.cycles.0 + rng.below(spec.cycles.1 - spec.cycles.0 + 1);
     let prep_jitter = rng.range_f64(0.92, 1.08);
-    let pre_hold = k * rng.range_f64(0.1, 0.28);
-    let post_hold = k * rng.range_f64(0.12, 0.35);
+    let pre_hold = k * rng.range_f64(perf.pre_hold.0, perf.pre_hold.1);
+    let post_hold = k * rng.range_f64(perf.post_hold.0, perf.post_hold.1);
     let retraction_jitter = rng.range_f64(0.92, 1.12);
     let bulge_scale = rng.range_f64(0.7, 1.3);
+    let [ox, oy, oz] = perf.offset;
     let offset = DVec3::new(
-        rng.range_f64(-3.0, 3.0),
-        rng.range_f64(-3.5, 3.5),
-        rng.range_f64(-3.0, 3.0),
+        rng.range_f64(-ox, ox),
+        rng.range_f64(-oy, oy),
+        rng.range_f64(-oz, oz),
     );
     let mut steps: Vec<Step> = Vec::new();
     for _ in 0..cycles {
@@ -667,14 +749,14 @@ pub(crate) fn plan_gesture(
             (true, Some((k, s))) => (k, s),
             _ => (spec.key, spec.shape),
         };
-        let mut key = jittered(rng, spec_key, 0.0, 7.0);
+        let mut key = jittered(rng, spec_key, 0.0, perf.key_jitter);
         key.pos += offset
             * if is_right {
                 1.0
             } else {
                 rng.range_f64(0.6, 1.0)
             };
-        let mut pose = pose_jitter(rng, spec_shape.pose(), 4.0);
+        let mut pose = pose_jitter(rng, spec_shape, perf.pose_jitter);
         let gap = spec.thumb_gap.map(|g| g * rng.range_f64(0.85, 1.15));
         if let Some(g) = gap {
             pose = close_thumb_on_index(&pose, g).0;
@@ -683,6 +765,7 @@ pub(crate) fn plan_gesture(
         let prep_bulge = spec.prep_bulge * bulge_scale;
         let prep_len = path_length(from.pos, key.pos, prep_bulge);
         let prep = boundary_duration(
+            perf,
             spec.prep * k * prep_jitter * reach_scale(prep_len),
             prep_len,
         );
@@ -716,6 +799,7 @@ pub(crate) fn plan_gesture(
         let retraction_bulge = spec.retraction_bulge * bulge_scale;
         let retr_len = path_length(stroke_end.pos, dest.pos, retraction_bulge);
         let retraction = boundary_duration(
+            perf,
             spec.retraction * k * retraction_jitter * reach_scale(retr_len),
             retr_len,
         );
@@ -747,7 +831,6 @@ pub(crate) fn plan_gesture(
 
     // Shared timing: the hands prepare together, and every stroke step is slowed until no
     // hand's stroke outruns its budget.
-    let prep = drafts.iter().map(|d| d.prep).fold(0.0, f64::max);
     let mut stretch = 1.0f64;
     for d in &drafts {
         let budget = STROKE_BUDGET * d.boundary.0.min(d.boundary.1);
@@ -756,6 +839,36 @@ pub(crate) fn plan_gesture(
             stretch = stretch.max(v / budget);
         }
     }
+    if let Some(vigor) = spec.vigor {
+        // Timed instead so that the fastest stroke movement of any hand peaks at the vigor
+        // times its slower boundary peak (quicker or slower than the library's durations),
+        // no movement quicker than a beat.
+        let mut fastest = 0.0f64;
+        for d in &drafts {
+            let slower = d.boundary.0.min(d.boundary.1);
+            for (w, s) in d.targets.windows(2).zip(&steps) {
+                let v = min_jerk_peak_speed(path_length(w[0].pos, w[1].pos, s.bulge), s.dur);
+                fastest = fastest.max(v / slower);
+            }
+        }
+        let want = vigor * rng.range_f64(perf.vigor.0, perf.vigor.1);
+        stretch = (fastest / want).max(MIN_STROKE_MOVE / shortest_step(&steps));
+        // A stroke too small to get that quick makes the preparation and retraction
+        // lazier instead (down to the band's lowest speed).
+        let reached = fastest / stretch;
+        if reached < want {
+            for d in drafts.iter_mut() {
+                let slow = (want / reached)
+                    .min(d.boundary.0 / perf.boundary_speed.0)
+                    .min(d.boundary.1 / perf.boundary_speed.0)
+                    .max(1.0);
+                d.prep *= slow;
+                d.retraction *= slow;
+                d.boundary = (d.boundary.0 / slow, d.boundary.1 / slow);
+            }
+        }
+    }
+    let prep = drafts.iter().map(|d| d.prep).fold(0.0, f64::max);
 
     let mut end = req.start;
     for d in drafts {
@@ -769,10 +882,11 @@ pub(crate) fn plan_gesture(
             .arm
             .push(t0, prep, d.key, MoveKind::Preparation, d.prep_bulge);
         peaks.push((PeakKind::Preparation, prep_move));
-        let shape_at = t0 + prep * rng.range_f64(0.1, 0.3);
+        let shape_at = t0 + prep * rng.range_f64(perf.shape_onset.0, perf.shape_onset.1);
         hand.fingers.push(
             shape_at,
-            prep * rng.range_f64(0.55, 0.8),
+            (prep * rng.range_f64(perf.shape_duration.0, perf.shape_duration.1))
+                .max(perf.min_finger_move),
             d.pose,
             MoveKind::Preparation,
             DVec3::ZERO,
@@ -791,8 +905,8 @@ pub(crate) fn plan_gesture(
             hand.arm.push(t, dur, *target, MoveKind::Stroke, s.bulge);
             if let (Some(f), false) = (s.fingers, d.support) {
                 let target_pose = match f {
-                    Fingers::Shape(sh) => {
-                        let p = pose_jitter(rng, sh.pose(), 3.0);
+                    Fingers::Pose(sh) => {
+                        let p = pose_jitter(rng, sh, 3.0);
                         match d.gap {
                             Some(g) => close_thumb_on_index(&p, g).0,
                             None => p,
@@ -802,12 +916,25 @@ pub(crate) fn plan_gesture(
                         close_thumb_on_index(&d.pose, g * rng.range_f64(0.85, 1.15)).0
                     }
                 };
+                let span = dur.max(perf.min_finger_move);
                 hand.fingers
-                    .push(t, dur, target_pose, MoveKind::Stroke, DVec3::ZERO);
+                    .push(t, span, target_pose, MoveKind::Stroke, DVec3::ZERO);
             } else if s.fingers.is_none() && d.gap.is_some() && !d.support {
                 // Between beats a ring or pinch relaxes back to its own gap.
+                let span = dur.max(perf.min_finger_move);
                 hand.fingers
-                    .push(t, dur, d.pose, MoveKind::Stroke, DVec3::ZERO);
+                    .push(t, span, d.pose, MoveKind::Stroke, DVec3::ZERO);
+            } else if perf.stroke_finger_change > 0.0
+                && !d.support
+                && rng.next_f64() < perf.stroke_finger_change
+            {
+                // The fingers reshape a little in the middle of the movement, on their own.
+                let p = pose_jitter(rng, d.pose, perf.stroke_finger_deg);
+                let p = d.gap.map_or(p, |g| close_thumb_on_index(&p, g).0);
+                let lead = dur * rng.range_f64(0.0, 0.4);
+                let span = (dur - lead).max(perf.min_finger_move);
+                hand.fingers
+                    .push(t + lead, span, p, MoveKind::Stroke, DVec3::ZERO);
             }
             t += dur;
         }
@@ -867,10 +994,11 @@ pub(crate) fn plan_gesture(
             d.retraction_bulge,
         );
         peaks.push((PeakKind::Retraction, r));
-        let relax_at = t + d.retraction * rng.range_f64(0.1, 0.3);
+        let relax_at = t + d.retraction * rng.range_f64(perf.relax_onset.0, perf.relax_onset.1);
         hand.fingers.push(
             relax_at,
-            d.retraction * rng.range_f64(0.7, 1.1),
+            (d.retraction * rng.range_f64(perf.relax_duration.0, perf.relax_duration.1))
+                .max(perf.min_finger_move),
             req.retract_pose[d.side],
             MoveKind::Retraction,
             DVec3::ZERO,
@@ -880,8 +1008,8 @@ pub(crate) fn plan_gesture(
         end = end.max(t).max(hand.fingers.end_time());
 
         hand.gestures.push(PlannedGesture {
-            gesture: req.gesture,
-            variant: req.gesture.variants()[req.variant],
+            label: req.label.to_string(),
+            variant: req.variant.to_string(),
             phases,
             peaks,
             extra_strokes,

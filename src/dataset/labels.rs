@@ -97,13 +97,20 @@ pub struct Manifest {
     pub files: Vec<FileLabels>,
 }
 
-/// How the dataset was made: `fmgpu gen-dataset --seed S --reps R --freeform N --fps F`.
+/// How the dataset was made: `fmgpu gen-dataset --seed S --reps R --freeform N --fps F`
+/// (and `--preset hard --types T`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GeneratorInfo {
     pub seed: u64,
     pub reps: usize,
     pub freeform: usize,
     pub fps: f64,
+    /// `hard`, or absent for the paper-like preset (whose manifests predate the field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
+    /// The hard preset's number of gesture types.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub types: Option<usize>,
 }
 
 /// A speed-maxima segmentation that finds exactly each hand's `peaks`: wrist speed from

@@ -13,6 +13,7 @@ mod curves;
 mod design;
 pub mod fingers;
 mod gestures;
+mod hard;
 pub mod ik;
 pub mod labels;
 mod plan;
@@ -21,6 +22,7 @@ pub mod skeleton;
 mod takes;
 
 pub use gestures::GestureType;
+pub use hard::{DEFAULT_TYPES as HARD_DEFAULT_TYPES, MAX_TYPES as HARD_MAX_TYPES};
 pub use labels::{LabelsError, Manifest};
 pub use skeleton::humanoid_skeleton;
 pub use takes::FreeformStyle;
@@ -56,16 +58,41 @@ pub enum DatasetError {
     Labels(#[from] LabelsError),
 }
 
+/// Which data the generator makes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Preset {
+    /// The paper's eight gesture types, finger shape nearly a function of the type, and
+    /// wrist speeds designed for a clean segmentation (`datasets_mini/`).
+    #[default]
+    Easy,
+    /// As hard as real captures: `types` procedurally made gesture types (at most
+    /// [`HARD_MAX_TYPES`]) of 1–4 sub-gestures each, fingers only partly tied to the wrist,
+    /// strokes often the fastest part, long takes (see `datasets_mini/README.md`).
+    Hard { types: usize },
+}
+
+impl Preset {
+    /// `easy` or `hard`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Easy => "easy",
+            Preset::Hard { .. } => "hard",
+        }
+    }
+}
+
 /// What to generate. The committed `datasets_mini/` is `DatasetConfig::default()`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DatasetConfig {
     pub seed: u64,
-    /// Repetitions of each of the eight gesture types.
+    /// Repetitions of each gesture type.
     pub reps: usize,
-    /// Free-form takes, cycling through the three styles.
+    /// Free-form takes: cycling through the three styles (easy), or long takes of one type
+    /// each, cycling through the types (hard).
     pub freeform: usize,
     /// Frames per second of every file.
     pub fps: f64,
+    pub preset: Preset,
 }
 
 impl Default for DatasetConfig {
@@ -75,6 +102,23 @@ impl Default for DatasetConfig {
             reps: 8,
             freeform: 3,
             fps: 60.0,
+            preset: Preset::Easy,
+        }
+    }
+}
+
+impl DatasetConfig {
+    /// The hard preset's defaults: [`HARD_DEFAULT_TYPES`] types, 4 clips of each and 4 long
+    /// takes (about 500 right-hand segments), at 30 fps.
+    pub fn hard() -> DatasetConfig {
+        DatasetConfig {
+            reps: 4,
+            freeform: 4,
+            fps: 30.0,
+            preset: Preset::Hard {
+                types: hard::DEFAULT_TYPES,
+            },
+            ..DatasetConfig::default()
         }
     }
 }
@@ -91,6 +135,14 @@ impl DatasetConfig {
                 "{} reps / {} free-form takes is beyond what the generator is meant for",
                 self.reps, self.freeform
             )));
+        }
+        if let Preset::Hard { types } = self.preset {
+            if !(1..=hard::MAX_TYPES).contains(&types) {
+                return Err(DatasetError::Config(format!(
+                    "{types} gesture types: the hard preset has 1 to {}",
+                    hard::MAX_TYPES
+                )));
+            }
         }
         if !(self.fps >= 10.0 && self.fps <= 1000.0) {
             return Err(DatasetError::Config(format!(
@@ -132,6 +184,16 @@ pub enum TakeSpec {
         /// 0-based index among the takes of this style.
         index: usize,
     },
+    /// A hard-preset clip: one gesture of the vocabulary's type `type_index`, performed as
+    /// its sub-gesture `sub`.
+    HardClip {
+        type_index: usize,
+        rep: usize,
+        sub: usize,
+        extra_stroke: bool,
+    },
+    /// A hard-preset long take chaining gestures of type `type_index`.
+    HardTake { type_index: usize, index: usize },
 }
 
 /// A generated take: the file name, the capture and its labels.
@@ -150,15 +212,41 @@ fn mix(seed: u64, a: u64, b: u64) -> u64 {
     r.next_u64()
 }
 
-/// The takes of `config`, with their file names, in manifest order: the gesture clips type
-/// by type, then the free-form takes.
-pub fn take_list(config: &DatasetConfig) -> Vec<(String, TakeSpec)> {
-    let width = config.reps.to_string().len().max(2);
-    let n_clips = GestureType::ALL.len() * config.reps;
-    // As in the paper's data (5 of 64), about one clip in thirteen has an extra stroke.
+/// One gesture type of the hard preset's vocabulary, as its labels name it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct HardTypeInfo {
+    /// The label, `<motion>_<nn>`.
+    pub name: String,
+    /// Its sub-gestures' names (`variant` in the labels), the most frequent first.
+    pub sub_gestures: Vec<String>,
+    /// The earlier type whose sub-gestures this one performs with the wrist nearly as it
+    /// does, but with other hand shapes.
+    pub sibling_of: Option<String>,
+}
+
+/// The first `types` gesture types of the hard preset (at most [`HARD_MAX_TYPES`]): the same
+/// for every seed.
+pub fn hard_vocabulary(types: usize) -> Vec<HardTypeInfo> {
+    let all = hard::vocabulary();
+    all.iter()
+        .take(types)
+        .map(|t| HardTypeInfo {
+            name: t.name.clone(),
+            sub_gestures: t.subs.iter().map(|s| s.name.clone()).collect(),
+            sibling_of: t
+                .sibling_of
+                .and_then(|p| all.get(p))
+                .map(|p| p.name.clone()),
+        })
+        .collect()
+}
+
+/// Which of `n_clips` clips get an extra stroke: as in the paper's data (5 of 64), about
+/// one in thirteen, drawn with the stream `salt` of `seed`.
+fn extra_strokes(seed: u64, salt: u64, n_clips: usize) -> Vec<bool> {
     let n_extra = (n_clips as f64 * 5.0 / 64.0).round() as usize;
     let mut order: Vec<usize> = (0..n_clips).collect();
-    let mut rng = Rng::new(mix(config.seed, 0xE, 0));
+    let mut rng = Rng::new(mix(seed, 0xE, salt));
     for i in 0..n_extra.min(n_clips) {
         let j = i + rng.below(n_clips - i);
         order.swap(i, j);
@@ -167,16 +255,35 @@ pub fn take_list(config: &DatasetConfig) -> Vec<(String, TakeSpec)> {
     for &i in order.iter().take(n_extra) {
         extra[i] = true;
     }
+    extra
+}
+
+/// `0..n` in a seeded order (stream `a`, `b` of `seed`), so repetitions share variants out
+/// evenly.
+fn shuffled(seed: u64, a: u64, b: u64, n: usize) -> Vec<usize> {
+    let mut perm: Vec<usize> = (0..n).collect();
+    let mut rng = Rng::new(mix(seed, a, b));
+    for i in (1..n).rev() {
+        perm.swap(i, rng.below(i + 1));
+    }
+    perm
+}
+
+/// The takes of `config`, with their file names, in manifest order: the gesture clips type
+/// by type, then the free-form takes.
+pub fn take_list(config: &DatasetConfig) -> Vec<(String, TakeSpec)> {
+    if let Preset::Hard { types } = config.preset {
+        return hard_take_list(config, types);
+    }
+    let width = config.reps.to_string().len().max(2);
+    let n_clips = GestureType::ALL.len() * config.reps;
+    let extra = extra_strokes(config.seed, 0, n_clips);
 
     let mut out = Vec::with_capacity(n_clips + config.freeform);
     for (gi, &g) in GestureType::ALL.iter().enumerate() {
         // Each type's variants in a seeded order, so repetitions share them out evenly.
         let nv = g.variants().len();
-        let mut perm: Vec<usize> = (0..nv).collect();
-        let mut vr = Rng::new(mix(config.seed, 0xA, gi as u64));
-        for i in (1..nv).rev() {
-            perm.swap(i, vr.below(i + 1));
-        }
+        let perm = shuffled(config.seed, 0xA, gi as u64, nv);
         for rep in 0..config.reps {
             let file = format!("gestures/{}_{:0width$}.bvh", g.name(), rep + 1);
             out.push((
@@ -196,6 +303,45 @@ pub fn take_list(config: &DatasetConfig) -> Vec<(String, TakeSpec)> {
         out.push((
             format!("freeform/{}_{:02}.bvh", style.name(), index + 1),
             TakeSpec::Freeform { style, index },
+        ));
+    }
+    out
+}
+
+/// The hard preset's takes: `reps` clips of each of the first `types` vocabulary types,
+/// then `freeform` long takes, one type each, cycling through the types.
+fn hard_take_list(config: &DatasetConfig, types: usize) -> Vec<(String, TakeSpec)> {
+    let vocabulary = hard::vocabulary();
+    let types = types.min(vocabulary.len());
+    let width = config.reps.to_string().len().max(2);
+    let extra = extra_strokes(config.seed, 1, types * config.reps);
+    let mut out = Vec::with_capacity(types * config.reps + config.freeform);
+    for (ti, ty) in vocabulary.iter().take(types).enumerate() {
+        // Sub-gestures are not shared out evenly: the first is the type's usual form, the
+        // others rarer (weights 1, 1/2, 1/3, 1/4), as in real repertoires.
+        let weights: Vec<f64> = (0..ty.subs.len()).map(|s| 1.0 / (s + 1) as f64).collect();
+        let mut rng = Rng::new(mix(config.seed, 0xB, ti as u64));
+        for rep in 0..config.reps {
+            out.push((
+                format!("gestures/{}_{:0width$}.bvh", ty.name, rep + 1),
+                TakeSpec::HardClip {
+                    type_index: ti,
+                    rep,
+                    sub: takes::pick(&mut rng, &weights),
+                    extra_stroke: extra[ti * config.reps + rep],
+                },
+            ));
+        }
+    }
+    for k in 0..config.freeform {
+        let (type_index, index) = (k % types, k / types);
+        out.push((
+            format!(
+                "freeform/{}_{:02}.bvh",
+                vocabulary[type_index].name,
+                index + 1
+            ),
+            TakeSpec::HardTake { type_index, index },
         ));
     }
     out
@@ -226,12 +372,44 @@ pub fn generate_take(
         }
     }
     config.validate()?;
+    let vocabulary = hard::vocabulary();
+    let hard_type = |type_index: usize| {
+        vocabulary
+            .get(type_index)
+            .filter(|t| !t.subs.is_empty())
+            .ok_or_else(|| {
+                DatasetError::Config(format!("the hard preset has no gesture type {type_index}"))
+            })
+    };
+    if let TakeSpec::HardClip {
+        type_index, sub, ..
+    } = spec
+    {
+        let n = hard_type(*type_index)?.subs.len();
+        if *sub >= n {
+            return Err(DatasetError::Config(format!(
+                "hard type {type_index} has {n} sub-gestures, not {}",
+                sub + 1
+            )));
+        }
+    }
     let skeleton = humanoid_skeleton();
     let seed = match spec {
         TakeSpec::Gesture { gesture, rep, .. } => {
             mix(config.seed, 1 + *gesture as u64, *rep as u64)
         }
         TakeSpec::Freeform { style, index } => mix(config.seed, 100 + *style as u64, *index as u64),
+        TakeSpec::HardClip {
+            type_index, rep, ..
+        } => mix(config.seed, 1000 + *type_index as u64, *rep as u64),
+        TakeSpec::HardTake { type_index, index } => {
+            mix(config.seed, 2000 + *type_index as u64, *index as u64)
+        }
+    };
+    let (design, fine) = match config.preset {
+        Preset::Easy => (design::SpeedDesign::Clean, 2),
+        // 0.1° everywhere keeps hard sets small; at 30 fps it is still 0.1 cm at the wrist.
+        Preset::Hard { .. } => (design::SpeedDesign::Loose, 1),
     };
     let geom = ik::ArmGeometry::from_skeleton(&skeleton)
         .ok_or_else(|| DatasetError::Skeleton("right arm is not laid along -X".into()))?;
@@ -246,8 +424,17 @@ pub fn generate_take(
                 ..
             } => takes::plan_clip(&mut rng, *gesture, *variant, *extra_stroke),
             TakeSpec::Freeform { style, .. } => takes::plan_freeform(&mut rng, *style),
+            TakeSpec::HardClip {
+                type_index,
+                sub,
+                extra_stroke,
+                ..
+            } => hard::plan_clip(&mut rng, hard_type(*type_index)?, *sub, *extra_stroke),
+            TakeSpec::HardTake { type_index, .. } => {
+                hard::plan_long_take(&mut rng, hard_type(*type_index)?)
+            }
         };
-        if let Some(why) = design::problem(&plan, &geom) {
+        if let Some(why) = design::problem(&plan, &geom, design) {
             reason = why;
             continue;
         }
@@ -260,8 +447,25 @@ pub fn generate_take(
                 gesture.variants().get(*variant).copied(),
             ),
             TakeSpec::Freeform { style, .. } => (TakeKind::Freeform, style.name(), None),
+            TakeSpec::HardClip {
+                type_index, sub, ..
+            } => {
+                let t = hard_type(*type_index)?;
+                (
+                    TakeKind::Gesture,
+                    t.name.as_str(),
+                    t.subs.get(*sub).map(|s| s.name.as_str()),
+                )
+            }
+            TakeSpec::HardTake { type_index, .. } => (
+                TakeKind::Freeform,
+                hard_type(*type_index)?.name.as_str(),
+                None,
+            ),
         };
-        let r = render::render(&plan, &skeleton, config.fps, file, kind, label, variant)?;
+        let r = render::render(
+            &plan, &skeleton, config.fps, fine, file, kind, label, variant,
+        )?;
         return Ok(Take {
             file: file.to_string(),
             bvh: r.bvh,
@@ -285,6 +489,14 @@ pub fn manifest(config: &DatasetConfig, files: Vec<FileLabels>) -> Manifest {
             reps: config.reps,
             freeform: config.freeform,
             fps: config.fps,
+            preset: match config.preset {
+                Preset::Easy => None,
+                Preset::Hard { .. } => Some(config.preset.name().to_string()),
+            },
+            types: match config.preset {
+                Preset::Easy => None,
+                Preset::Hard { types } => Some(types),
+            },
         },
         conventions: "positions in cm, angles in degrees, speeds in cm/s; frame ranges are \
                       half-open [start, end) at the file's fps; Y up, the character faces +Z \

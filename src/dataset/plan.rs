@@ -4,7 +4,6 @@
 use super::curves::{bezier, min_jerk, soft_limit, SmoothNoise, SmoothNoise3};
 use super::fingers::HandPose;
 use super::labels::{PeakKind, Phase};
-use super::GestureType;
 use crate::rng::Rng;
 use glam::DVec3;
 
@@ -282,8 +281,9 @@ impl HandNoise {
 /// One gesture as planned, in seconds; the renderer turns it into frame labels.
 #[derive(Clone, Debug)]
 pub(crate) struct PlannedGesture {
-    pub gesture: GestureType,
-    pub variant: &'static str,
+    /// The gesture type's and the variant's names.
+    pub label: String,
+    pub variant: String,
     /// Preparation … retraction, contiguous.
     pub phases: Vec<(Phase, f64, f64)>,
     /// The moves whose speed maximum is a designed segmentation boundary.
@@ -298,8 +298,26 @@ pub(crate) struct PlannedGesture {
 pub(crate) struct HandPlan {
     pub arm: Track<ArmKey>,
     pub fingers: Track<HandPose>,
+    /// Finger motion on its own clock (idle changes, fidgeting), added to `fingers` as
+    /// angle offsets; empty in the paper-like preset.
+    pub fidgets: Track<HandPose>,
     pub noise: HandNoise,
     pub gestures: Vec<PlannedGesture>,
+}
+
+impl HandPlan {
+    /// The hand's finger pose at `t`: its track, fidgets and noise, inside the limits.
+    pub fn finger_pose(&self, t: f64) -> HandPose {
+        let pose = self.fingers.at(t);
+        // Without fidgets the offset is skipped, not added as zeros: `-0.0 + 0.0` is
+        // `+0.0`, and the paper-like data must stay bit for bit what it was.
+        let pose = if self.fidgets.moves.is_empty() {
+            pose
+        } else {
+            pose.offset(&self.fidgets.at(t))
+        };
+        self.noise.fingers_at(&pose, t).limited()
+    }
 }
 
 /// The body's own motion: a fixed stance per take, breathing, sway, and gesture-driven lean

@@ -12,9 +12,8 @@ use super::skeleton::{Side, DIGITS, ZYX};
 use super::DatasetError;
 use crate::mocap::{global_pose, Bvh, Motion, Skeleton};
 
-/// Decimals kept per channel. Joints that move the wrists keep 0.01 (0.01° at 60 cm is
-/// 0.01 cm, far below the smallest designed motion); head and fingers keep 0.1°.
-const FINE: u32 = 2;
+/// Decimals kept per channel: joints that move the wrists keep `fine` (2: 0.01° at 60 cm is
+/// 0.01 cm, far below the smallest designed motion), head and fingers 0.1°.
 const COARSE: u32 = 1;
 
 /// Where each animated joint's channels live in a frame.
@@ -98,11 +97,14 @@ pub(crate) struct Rendered {
     pub labels: FileLabels,
 }
 
-/// Renders `plan` at `fps` on `skeleton` (the generator's humanoid).
+/// Renders `plan` at `fps` on `skeleton` (the generator's humanoid), the wrists' joints
+/// rounded to `fine` decimals and the rest to one.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn render(
     plan: &TakePlan,
     skeleton: &Skeleton,
     fps: f64,
+    fine: u32,
     file: &str,
     kind: TakeKind,
     label: &str,
@@ -159,7 +161,7 @@ pub(crate) fn render(
             let left = s == 0;
             let hand = &plan.hands[s];
             let key = hand.noise.arm_at(&hand.arm.at(t), t).limited();
-            let pose = hand.noise.fingers_at(&hand.fingers.at(t), t).limited();
+            let pose = hand.finger_pose(t);
             let sol = solve_arm(
                 &geom,
                 &ArmTarget {
@@ -192,7 +194,7 @@ pub(crate) fn render(
     for &j in &layout.coarse {
         coarse[j] = true;
     }
-    let mut decimals = vec![FINE; n];
+    let mut decimals = vec![fine; n];
     for (j, joint) in skeleton.joints.iter().enumerate() {
         if coarse[j] {
             for k in 0..joint.channels.len() {
@@ -335,8 +337,8 @@ fn hand_labels(side: HandSide, hand: &HandPlan, fps: f64, frames: usize) -> Hand
             });
         }
         gestures.push(GestureLabel {
-            gesture_type: g.gesture.name().to_string(),
-            variant: g.variant.to_string(),
+            gesture_type: g.label.clone(),
+            variant: g.variant.clone(),
             start: g_start.unwrap_or(at),
             end: at,
             extra_strokes: g.extra_strokes,
@@ -368,7 +370,7 @@ fn hand_labels(side: HandSide, hand: &HandPlan, fps: f64, frames: usize) -> Hand
                     SegmentPhase::Passive
                 },
                 gesture: active.then_some(g),
-                gesture_type: active.then(|| hand.gestures[g].gesture.name().to_string()),
+                gesture_type: active.then(|| hand.gestures[g].label.clone()),
             });
         }
     }

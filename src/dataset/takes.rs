@@ -5,7 +5,7 @@ use super::curves::SmoothNoise;
 use super::fingers::{HandPose, Shape};
 use super::gestures::{
     home_key, is_two_handed, jittered, plan_gesture, pose_jitter, rest_key, stroke_key,
-    GestureRequest, GestureType, Style,
+    variant as gesture_variant, GestureRequest, GestureType, Performance, Style,
 };
 use super::plan::{ArmKey, BodyPlan, HandNoise, HandPlan, MoveKind, TakePlan, Track};
 use crate::rng::Rng;
@@ -88,7 +88,7 @@ fn params(style: FreeformStyle) -> StyleParams {
     }
 }
 
-fn new_body(rng: &mut Rng) -> BodyPlan {
+pub(crate) fn new_body(rng: &mut Rng) -> BodyPlan {
     let mut sway = |amp: f64, lo: f64, hi: f64| SmoothNoise::new(rng, amp, lo, hi);
     let spine_sway = [
         sway(0.5, 0.05, 0.3),
@@ -117,17 +117,20 @@ fn relaxed(rng: &mut Rng) -> HandPose {
     pose_jitter(rng, Shape::Relaxed.pose(), 5.0)
 }
 
-fn new_hand(rng: &mut Rng, rest: ArmKey) -> HandPlan {
+/// A hand at `rest` with its relaxed pose and noise (finger noise amplitude drawn from
+/// `finger`, degrees).
+pub(crate) fn new_hand(rng: &mut Rng, rest: ArmKey, finger: (f64, f64)) -> HandPlan {
     let pose = relaxed(rng);
     let (pos, angle, finger) = (
         rng.range_f64(0.15, 0.3),
         rng.range_f64(0.8, 1.5),
-        rng.range_f64(0.5, 1.0),
+        rng.range_f64(finger.0, finger.1),
     );
     let noise = HandNoise::new(rng, pos, angle, finger);
     HandPlan {
         arm: Track::new(rest),
         fingers: Track::new(pose),
+        fidgets: Track::new(HandPose::ZERO),
         noise,
         gestures: Vec::new(),
     }
@@ -135,7 +138,7 @@ fn new_hand(rng: &mut Rng, rest: ArmKey) -> HandPlan {
 
 /// A not-quite-frozen hand: in a pause longer than about 1.4 s, maybe one slow drift of a
 /// centimetre or two (under 3 cm/s) and a change of the relaxed finger pose.
-fn idle_drift(rng: &mut Rng, hand: &mut HandPlan, until: f64) {
+pub(crate) fn idle_drift(rng: &mut Rng, hand: &mut HandPlan, until: f64) {
     let from = hand.arm.end_time().max(hand.fingers.end_time());
     let gap = until - from;
     if gap < 1.4 || rng.next_f64() < 0.35 {
@@ -174,11 +177,16 @@ pub(crate) fn plan_clip(
         jittered(rng, rest_key(), 1.0, 8.0),
         jittered(rng, rest_key(), 1.0, 8.0),
     ];
-    let mut hands = [new_hand(rng, rests[0]), new_hand(rng, rests[1])];
+    let mut hands = [
+        new_hand(rng, rests[0], EASY_FINGER_NOISE),
+        new_hand(rng, rests[1], EASY_FINGER_NOISE),
+    ];
     let start = rng.range_f64(0.2, 0.45);
+    let spec = gesture_variant(gesture, variant);
     let req = GestureRequest {
-        gesture,
-        variant,
+        spec: &spec,
+        label: gesture.name(),
+        variant: gesture.variants()[variant],
         start,
         // The arm comes back to nearly, not exactly, where it started.
         retract_to: [
@@ -194,7 +202,7 @@ pub(crate) fn plan_clip(
             amplitude: 1.0,
         },
     };
-    let end = plan_gesture(rng, &req, &mut hands, &mut body);
+    let end = plan_gesture(rng, &req, &Performance::EASY, &mut hands, &mut body);
     let duration = end + rng.range_f64(0.15, 0.4);
     for h in hands.iter_mut().filter(|h| h.gestures.is_empty()) {
         idle_drift(rng, h, duration);
@@ -206,10 +214,14 @@ pub(crate) fn plan_clip(
     }
 }
 
+/// Finger noise amplitude of the paper-like takes, degrees.
+const EASY_FINGER_NOISE: (f64, f64) = (0.5, 1.0);
+
 /// Preparations shorter than this (cm) are avoided in free-form takes.
 const MIN_PREPARATION: f64 = 22.0;
 
-fn pick(rng: &mut Rng, weights: &[f64]) -> usize {
+/// An index drawn with probability proportional to `weights`.
+pub(crate) fn pick(rng: &mut Rng, weights: &[f64]) -> usize {
     let total: f64 = weights.iter().sum();
     let mut x = rng.next_f64() * total;
     for (i, w) in weights.iter().enumerate() {
@@ -233,7 +245,10 @@ pub(crate) fn plan_freeform(rng: &mut Rng, style: FreeformStyle) -> TakePlan {
         jittered(rng, home_key(), 2.0, 8.0),
         jittered(rng, home_key(), 2.0, 8.0),
     ];
-    let mut hands = [new_hand(rng, rests[0]), new_hand(rng, rests[1])];
+    let mut hands = [
+        new_hand(rng, rests[0], EASY_FINGER_NOISE),
+        new_hand(rng, rests[1], EASY_FINGER_NOISE),
+    ];
     let target = rng.range_f64(p.duration.0, p.duration.1);
     let mut t = rng.range_f64(0.5, 1.2);
     loop {
@@ -268,9 +283,11 @@ pub(crate) fn plan_freeform(rng: &mut Rng, style: FreeformStyle) -> TakePlan {
             retract_to[s] = jittered(rng, base, 1.0, 5.0);
             retract_pose[s] = relaxed(rng);
         }
+        let spec = gesture_variant(gesture, variant);
         let req = GestureRequest {
-            gesture,
-            variant,
+            spec: &spec,
+            label: gesture.name(),
+            variant: gesture.variants()[variant],
             start,
             retract_to,
             retract_pose,
@@ -279,7 +296,7 @@ pub(crate) fn plan_freeform(rng: &mut Rng, style: FreeformStyle) -> TakePlan {
             extra_stroke: rng.next_f64() < p.extra,
             style: p.style,
         };
-        let end = plan_gesture(rng, &req, &mut hands, &mut body);
+        let end = plan_gesture(rng, &req, &Performance::EASY, &mut hands, &mut body);
         t = end + rng.range_f64(p.idle.0, p.idle.1);
         if last {
             break;

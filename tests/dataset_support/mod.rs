@@ -5,7 +5,7 @@
 #![allow(dead_code)]
 use fmgpu::dataset::labels::SegmentationReference;
 use fmgpu::dataset::{generate, DatasetConfig, Manifest, Take};
-use fmgpu::mocap::{global_poses, Bvh};
+use fmgpu::mocap::{global_poses, local_transform, Bvh, Channel};
 use glam::{DQuat, DVec3};
 use std::path::PathBuf;
 use std::sync::LazyLock;
@@ -14,15 +14,31 @@ pub fn committed_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("datasets_mini")
 }
 
-/// The committed dataset's configuration, as its manifest records it.
-pub fn committed_config() -> DatasetConfig {
-    let m = Manifest::load(&committed_dir().join("labels.json")).expect("committed labels.json");
+/// The committed small hard set (`datasets_mini/hard/`).
+pub fn committed_hard_dir() -> PathBuf {
+    committed_dir().join("hard")
+}
+
+/// A committed dataset's configuration, as its manifest (`dir/labels.json`) records it.
+pub fn recorded_config(dir: &std::path::Path) -> DatasetConfig {
+    let m = Manifest::load(&dir.join("labels.json")).expect("committed labels.json");
+    let preset = match (m.generator.preset.as_deref(), m.generator.types) {
+        (None, None) => fmgpu::dataset::Preset::Easy,
+        (Some("hard"), Some(types)) => fmgpu::dataset::Preset::Hard { types },
+        other => panic!("unknown preset {other:?}"),
+    };
     DatasetConfig {
         seed: m.generator.seed,
         reps: m.generator.reps,
         freeform: m.generator.freeform,
         fps: m.generator.fps,
+        preset,
     }
+}
+
+/// The committed dataset's configuration, as its manifest records it.
+pub fn committed_config() -> DatasetConfig {
+    recorded_config(&committed_dir())
 }
 
 pub static COMMITTED: LazyLock<(Vec<Take>, Manifest)> =
@@ -152,4 +168,27 @@ pub fn reference_peaks(
 /// Angle of a rotation, degrees.
 pub fn angle_deg(q: DQuat) -> f64 {
     2.0 * q.w.abs().min(1.0).acos().to_degrees()
+}
+
+/// One channel of one joint over the take.
+pub fn channel(bvh: &Bvh, joint: usize, c: Channel) -> Vec<f64> {
+    let j = &bvh.skeleton.joints[joint];
+    let k = j.channels.iter().position(|x| *x == c).expect("channel");
+    (0..bvh.motion.num_frames)
+        .map(|f| bvh.motion.frame(f)[j.first_channel + k] as f64)
+        .collect()
+}
+
+/// The joint's local rotation per frame, composed by the crate's forward kinematics (not by
+/// the generator's own conversion).
+pub fn local_rotations(bvh: &Bvh, joint: usize) -> Vec<DQuat> {
+    let j = &bvh.skeleton.joints[joint];
+    (0..bvh.motion.num_frames)
+        .map(|f| {
+            local_transform(j, bvh.motion.frame(f))
+                .rotation
+                .as_dquat()
+                .normalize()
+        })
+        .collect()
 }
