@@ -140,7 +140,7 @@ impl Motion {
     }
 }
 
-/// The shapes a sub-gesture's hand shape starts from (then varied by up to 12° an angle).
+/// The shapes a sub-gesture's hand shape starts from (then varied by up to 8° an angle).
 const SHAPES: [(Shape, &str); 10] = [
     (Shape::Relaxed, "relaxed"),
     (Shape::Point, "point"),
