@@ -30,6 +30,7 @@
 //! assert!(features[1].distance > 0.0);
 //! ```
 pub mod backend;
+pub mod batch;
 pub mod bench_data;
 pub mod cpu;
 pub mod dataset;

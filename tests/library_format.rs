@@ -186,9 +186,19 @@ fn damaged_files_give_clear_errors() {
             Err(e) => panic!("flip at {at}: unexpected {e:?}"),
         }
     }
-    // The last bytes are the last segment's finger motion: it alone fails, when read.
+    // The finger motion comes first (right after the header and the section table, so it
+    // can be streamed); its last bytes are the last segment's: it alone fails, when read.
+    let entry = 32 + 4 * 32; // the section table's fifth entry: finger motion
+    let u64_at = |i: usize| u64::from_le_bytes(bytes[i..i + 8].try_into().unwrap());
+    assert_eq!(
+        u32::from_le_bytes(bytes[entry..entry + 4].try_into().unwrap()),
+        5
+    );
+    let (offset, len) = (u64_at(entry + 8), u64_at(entry + 16));
+    assert_eq!(offset, fmgpu::library::FINGERS_OFFSET);
+    assert!(len > 0 && offset + len < bytes.len() as u64);
     let mut tail = bytes.clone();
-    let last = tail.len() - 1;
+    let last = (offset + len - 1) as usize;
     tail[last] ^= 0x40;
     let l = Library::load(&write("tail.fmlib", &tail)).unwrap();
     let e = l.fingers(l.len() - 1).unwrap_err();

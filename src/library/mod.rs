@@ -6,9 +6,11 @@
 //! trajectories) and leaves the finger motion on disk until a segment is retrieved, so a
 //! library of a hundred thousand segments opens in a fraction of a second.
 pub mod build;
+pub mod merge;
+pub mod writer;
 
 use crate::engine::SegmentFeatures;
-use crate::fsutil::{atomic_write, WriteError};
+use crate::fsutil::{AtomicFile, WriteError};
 use crate::mocap::hand::HandSide;
 use crate::motion::analysis::{AnalysisOptions, HandTake};
 use crate::motion::fingers::HandLayout;
@@ -183,20 +185,75 @@ const NO_LABEL: u32 = u32::MAX;
 /// FNV-1a over little-endian 64-bit words (a trailing partial word zero-padded): a fast
 /// check against corruption and truncation, not a cryptographic hash.
 pub fn checksum(bytes: &[u8]) -> u64 {
+    let mut c = Checksum::new(bytes.len() as u64);
+    c.update(bytes);
+    c.finish()
+}
+
+/// [`checksum`] computed piece by piece, for data too large to hold at once (the finger
+/// motion of a streamed library). The total length must be known first (it seeds the
+/// hash); every piece but the last must be a whole number of 8-byte words.
+pub struct Checksum {
+    h: u64,
+    tail: Vec<u8>,
+}
+
+impl Checksum {
     const PRIME: u64 = 0x0000_0100_0000_01B3;
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325 ^ bytes.len() as u64;
-    let mut chunks = bytes.chunks_exact(8);
-    for c in &mut chunks {
-        let w = u64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
-        h = (h ^ w).wrapping_mul(PRIME);
+
+    pub fn new(total_len: u64) -> Checksum {
+        Checksum {
+            h: 0xcbf2_9ce4_8422_2325 ^ total_len,
+            tail: Vec::new(),
+        }
     }
-    let rest = chunks.remainder();
-    if !rest.is_empty() {
-        let mut last = [0u8; 8];
-        last[..rest.len()].copy_from_slice(rest);
-        h = (h ^ u64::from_le_bytes(last)).wrapping_mul(PRIME);
+
+    pub fn update(&mut self, bytes: &[u8]) {
+        debug_assert!(self.tail.is_empty(), "only the last piece may be ragged");
+        let mut chunks = bytes.chunks_exact(8);
+        for c in &mut chunks {
+            let w = u64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
+            self.h = (self.h ^ w).wrapping_mul(Self::PRIME);
+        }
+        self.tail.extend_from_slice(chunks.remainder());
     }
-    h
+
+    pub fn finish(self) -> u64 {
+        let mut h = self.h;
+        if !self.tail.is_empty() {
+            let mut last = [0u8; 8];
+            last[..self.tail.len()].copy_from_slice(&self.tail);
+            h = (h ^ u64::from_le_bytes(last)).wrapping_mul(Self::PRIME);
+        }
+        h
+    }
+}
+
+/// Where the finger motion starts: right after the header and the section table, so a
+/// streamed library can write it as segments come and the tables once at the end.
+pub const FINGERS_OFFSET: u64 = (HEADER_LEN + ENTRY_LEN * 5).div_ceil(16) as u64 * 16;
+
+/// A segment's own data: its frames in the source take, rate, phase, features and wrist
+/// trajectory (one orientation and one position per frame).
+#[derive(Clone, Copy, Debug)]
+pub struct SegmentData<'a> {
+    /// First and last frame (inclusive) in the source take.
+    pub frames: (u32, u32),
+    pub fps: f32,
+    pub phase: Phase,
+    pub features: SegmentFeatures,
+    pub orientations: &'a [Quat],
+    pub positions: &'a [Vec3],
+}
+
+/// One segment as a builder adds it: its source file, label and hand layout by value (the
+/// library interns them) and its data.
+#[derive(Clone, Copy, Debug)]
+pub struct NewSegment<'a> {
+    pub source: &'a str,
+    pub label: Option<&'a str>,
+    pub layout: &'a HandLayout,
+    pub data: SegmentData<'a>,
 }
 
 impl Library {
@@ -251,49 +308,57 @@ impl Library {
         positions: &[Vec3],
         fingers: &[Quat],
     ) -> Result<(), String> {
-        let (start, end) = frames;
-        let n = (end
-            .checked_sub(start)
-            .ok_or("segment ends before it starts")?
-            + 1) as usize;
+        let FingerStore::Memory(store) = &self.fingers else {
+            return Err("segments can only be added to a library built in memory".into());
+        };
+        let start = store.len() as u64;
+        let seg = SegmentData {
+            frames,
+            fps,
+            phase,
+            features,
+            orientations,
+            positions,
+        };
+        let hash = checksum(bytemuck::cast_slice(fingers));
+        self.append_record((source, layout, label), &seg, (start, fingers.len(), hash))?;
+        if let FingerStore::Memory(store) = &mut self.fingers {
+            store.extend_from_slice(fingers);
+        }
+        Ok(())
+    }
+
+    /// Checks a segment's sizes and appends its record and wrist trajectory; its finger
+    /// motion (`fingers` = (first quaternion, count, checksum)) is the caller's to store.
+    fn append_record(
+        &mut self,
+        ids: (u32, u32, Option<u32>),
+        seg: &SegmentData<'_>,
+        fingers: (u64, usize, u64),
+    ) -> Result<(), String> {
+        let (source, layout, label) = ids;
         let layout_ref = self
             .layouts
             .get(layout as usize)
             .ok_or("unknown hand layout")?;
-        if orientations.len() != n || positions.len() != n {
-            return Err(format!(
-                "{n} frames but {} orientations",
-                orientations.len()
-            ));
-        }
-        if fingers.len() != n * layout_ref.joints.len() {
-            return Err(format!(
-                "{} finger rotations for {n} frames of {} joints",
-                fingers.len(),
-                layout_ref.joints.len()
-            ));
-        }
-        let FingerStore::Memory(store) = &mut self.fingers else {
-            return Err("segments can only be added to a library built in memory".into());
-        };
         let side = layout_ref.side;
+        check_segment(seg, layout_ref.joints.len(), fingers.1)?;
         self.segments.push(LibrarySegment {
             source,
             layout,
             side,
-            start,
-            end,
-            fps,
-            phase,
+            start: seg.frames.0,
+            end: seg.frames.1,
+            fps: seg.fps,
+            phase: seg.phase,
             label,
-            features,
+            features: seg.features,
             trajectory_start: self.orientations.len() as u64,
-            fingers_start: store.len() as u64,
-            fingers_hash: checksum(bytemuck::cast_slice(fingers)),
+            fingers_start: fingers.0,
+            fingers_hash: fingers.2,
         });
-        store.extend_from_slice(fingers);
-        self.orientations.extend_from_slice(orientations);
-        self.positions.extend_from_slice(positions);
+        self.orientations.extend_from_slice(seg.orientations);
+        self.positions.extend_from_slice(seg.positions);
         Ok(())
     }
 
@@ -465,36 +530,47 @@ impl Library {
         }
     }
 
-    /// Writes the library atomically.
-    pub fn save(&self, path: &Path) -> Result<(), LibraryError> {
-        let meta = serde_json::to_vec(&Meta {
+    fn meta(&self) -> Meta {
+        Meta {
             sources: self.sources.clone(),
             labels: self.labels.clone(),
             layouts: self.layouts.clone(),
             build: self.build.clone(),
-        })
-        .map_err(|e| LibraryError::Invalid {
-            path: path.to_path_buf(),
-            detail: e.to_string(),
-        })?;
+        }
+    }
+
+    /// Writes the library atomically, in the layout [`writer::LibraryWriter`] streams.
+    pub fn save(&self, path: &Path) -> Result<(), LibraryError> {
         let FingerStore::Memory(fingers) = &self.fingers else {
             return Err(LibraryError::Invalid {
                 path: path.to_path_buf(),
                 detail: "only a library built in memory can be saved".into(),
             });
         };
-        let records: Vec<SegmentRecord> = self.segments.iter().map(to_record).collect();
-        let sections: [(u32, &[u8]); 5] = [
-            (SECTION_META, &meta),
-            (SECTION_SEGMENTS, bytemuck::cast_slice(&records)),
-            (
-                SECTION_ORIENTATIONS,
-                bytemuck::cast_slice(&self.orientations),
-            ),
-            (SECTION_POSITIONS, bytemuck::cast_slice(&self.positions)),
-            (SECTION_FINGERS, bytemuck::cast_slice(fingers)),
-        ];
-        atomic_write(path, |w| write_sections(w, &sections))?;
+        let mut out = AtomicFile::create(path)?;
+        let bytes: &[u8] = bytemuck::cast_slice(fingers);
+        let written = (|| {
+            let mut w = io::BufWriter::new(out.file().try_clone()?);
+            w.write_all(&[0u8; FINGERS_OFFSET as usize])?;
+            w.write_all(bytes)?;
+            w.flush()?;
+            let meta = self.meta();
+            let mut wrist = MemoryWrist(self);
+            write_tail(
+                out.file(),
+                &meta,
+                &self.segments,
+                &mut wrist,
+                (bytes.len() as u64, checksum(bytes)),
+            )
+        })();
+        written.map_err(|source| {
+            LibraryError::Write(WriteError {
+                path: path.to_path_buf(),
+                source,
+            })
+        })?;
+        out.commit()?;
         Ok(())
     }
 
@@ -642,6 +718,29 @@ impl Library {
     }
 }
 
+/// Checks that a segment's trajectory and finger motion fit its frames (and a layout of
+/// `joints` finger joints).
+fn check_segment(seg: &SegmentData<'_>, joints: usize, finger_count: usize) -> Result<(), String> {
+    let (start, end) = seg.frames;
+    let n = (end
+        .checked_sub(start)
+        .ok_or("segment ends before it starts")?
+        + 1) as usize;
+    if seg.orientations.len() != n || seg.positions.len() != n {
+        return Err(format!(
+            "{n} frames but {} orientations and {} positions",
+            seg.orientations.len(),
+            seg.positions.len()
+        ));
+    }
+    if finger_count != n * joints {
+        return Err(format!(
+            "{finger_count} finger rotations for {n} frames of {joints} joints"
+        ));
+    }
+    Ok(())
+}
+
 fn intern(names: &mut Vec<String>, name: &str) -> u32 {
     match names.iter().position(|n| n == name) {
         Some(i) => i as u32,
@@ -652,9 +751,37 @@ fn intern(names: &mut Vec<String>, name: &str) -> u32 {
     }
 }
 
+/// The nine stored feature values: distance, mean orientation x, y, z, w, mean speed,
+/// angular speed, acceleration and angular acceleration.
+fn features_array(f: &SegmentFeatures) -> [f32; 9] {
+    let o = f.mean_orientation;
+    [
+        f.distance,
+        o.x,
+        o.y,
+        o.z,
+        o.w,
+        f.mean_speed,
+        f.mean_angular_speed,
+        f.mean_acceleration,
+        f.mean_angular_acceleration,
+    ]
+}
+
+/// The inverse of [`features_array`] (`f` holds at least nine values).
+fn features_from(f: &[f32]) -> SegmentFeatures {
+    SegmentFeatures {
+        distance: f[0],
+        mean_orientation: Quat::from_xyzw(f[1], f[2], f[3], f[4]),
+        mean_speed: f[5],
+        mean_angular_speed: f[6],
+        mean_acceleration: f[7],
+        mean_angular_acceleration: f[8],
+    }
+}
+
 fn to_record(s: &LibrarySegment) -> SegmentRecord {
     let f = &s.features;
-    let o = f.mean_orientation;
     SegmentRecord {
         source: s.source,
         layout: s.layout,
@@ -670,17 +797,7 @@ fn to_record(s: &LibrarySegment) -> SegmentRecord {
         start: s.start,
         end: s.end,
         fps: s.fps,
-        features: [
-            f.distance,
-            o.x,
-            o.y,
-            o.z,
-            o.w,
-            f.mean_speed,
-            f.mean_angular_speed,
-            f.mean_acceleration,
-            f.mean_angular_acceleration,
-        ],
+        features: features_array(f),
         _pad: 0,
         trajectory_start: s.trajectory_start,
         fingers_start: s.fingers_start,
@@ -736,55 +853,135 @@ fn from_record(r: &SegmentRecord, meta: &Meta, i: usize) -> Result<LibrarySegmen
         fps: r.fps,
         phase,
         label,
-        features: SegmentFeatures {
-            distance: f[0],
-            mean_orientation: Quat::from_xyzw(f[1], f[2], f[3], f[4]),
-            mean_speed: f[5],
-            mean_angular_speed: f[6],
-            mean_acceleration: f[7],
-            mean_angular_acceleration: f[8],
-        },
+        features: features_from(&f),
         trajectory_start: r.trajectory_start,
         fingers_start: r.fingers_start,
         fingers_hash: r.fingers_hash,
     })
 }
 
-fn write_sections(w: &mut impl Write, sections: &[(u32, &[u8])]) -> io::Result<()> {
-    // Sections start on 16-byte boundaries after the header and table.
+/// Where [`write_tail`] gets the wrist trajectories: every segment's orientations (then,
+/// in a second call, positions) in segment order, as little-endian bytes.
+trait WristSource {
+    fn write_orientations(&mut self, w: &mut dyn Write) -> io::Result<()>;
+    fn write_positions(&mut self, w: &mut dyn Write) -> io::Result<()>;
+}
+
+struct MemoryWrist<'a>(&'a Library);
+
+impl WristSource for MemoryWrist<'_> {
+    fn write_orientations(&mut self, w: &mut dyn Write) -> io::Result<()> {
+        w.write_all(bytemuck::cast_slice(&self.0.orientations))
+    }
+    fn write_positions(&mut self, w: &mut dyn Write) -> io::Result<()> {
+        w.write_all(bytemuck::cast_slice(&self.0.positions))
+    }
+}
+
+/// A writer that hashes what passes through it ([`Checksum`] of a known total length).
+struct Hashing<'a> {
+    inner: &'a mut dyn Write,
+    hash: Checksum,
+    buf: Vec<u8>,
+    written: u64,
+}
+
+impl Write for Hashing<'_> {
+    fn write(&mut self, bytes: &[u8]) -> io::Result<usize> {
+        // Whole words go to the hash at once; a ragged end waits for the next write.
+        self.buf.extend_from_slice(bytes);
+        let whole = self.buf.len() / 8 * 8;
+        self.hash.update(&self.buf[..whole]);
+        self.buf.drain(..whole);
+        self.inner.write_all(bytes)?;
+        self.written += bytes.len() as u64;
+        Ok(bytes.len())
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// Writes everything but the finger motion into `file`, whose finger motion
+/// (`fingers` = (bytes, checksum)) is already in place at [`FINGERS_OFFSET`]: the other
+/// sections after it, then the header and the section table at the start. Every library
+/// file, saved from memory or streamed, is laid out this way.
+fn write_tail(
+    file: &mut File,
+    meta: &Meta,
+    segments: &[LibrarySegment],
+    wrist: &mut dyn WristSource,
+    fingers: (u64, u64),
+) -> io::Result<()> {
+    let (fingers_len, fingers_hash) = fingers;
+    let meta = serde_json::to_vec(meta).map_err(io::Error::other)?;
+    let records: Vec<SegmentRecord> = segments.iter().map(to_record).collect();
+    let frames: u64 = segments.iter().map(|s| s.frames() as u64).sum();
     let align = |x: u64| x.div_ceil(16) * 16;
-    let mut offset = align((HEADER_LEN + ENTRY_LEN * sections.len()) as u64);
-    let mut table = Vec::with_capacity(ENTRY_LEN * sections.len());
-    let mut layout = Vec::with_capacity(sections.len());
-    for &(kind, bytes) in sections {
+    let mut entries = Vec::with_capacity(5);
+    let mut at = FINGERS_OFFSET + fingers_len;
+    file.seek(SeekFrom::Start(at))?;
+    let mut w = io::BufWriter::with_capacity(1 << 20, &mut *file);
+    let sections: [(u32, u64); 4] = [
+        (SECTION_META, meta.len() as u64),
+        (
+            SECTION_SEGMENTS,
+            (records.len() * std::mem::size_of::<SegmentRecord>()) as u64,
+        ),
+        (SECTION_ORIENTATIONS, frames * 16),
+        (SECTION_POSITIONS, frames * 12),
+    ];
+    for (kind, len) in sections {
+        let start = align(at);
+        w.write_all(&vec![0u8; (start - at) as usize])?;
+        let mut h = Hashing {
+            inner: &mut w,
+            hash: Checksum::new(len),
+            buf: Vec::new(),
+            written: 0,
+        };
+        match kind {
+            SECTION_META => h.write_all(&meta)?,
+            SECTION_SEGMENTS => h.write_all(bytemuck::cast_slice(&records))?,
+            SECTION_ORIENTATIONS => wrist.write_orientations(&mut h)?,
+            _ => wrist.write_positions(&mut h)?,
+        }
+        if h.written != len {
+            return Err(io::Error::other(format!(
+                "section {kind}: {} bytes written, {len} expected",
+                h.written
+            )));
+        }
+        let mut hash = h.hash;
+        hash.update(&h.buf);
+        entries.push((kind, start, len, hash.finish()));
+        at = start + len;
+    }
+    w.flush()?;
+    drop(w);
+    entries.push((SECTION_FINGERS, FINGERS_OFFSET, fingers_len, fingers_hash));
+    // The table lists the sections in kind order, wherever they lie.
+    entries.sort_by_key(|e| e.0);
+    let mut table = Vec::with_capacity(ENTRY_LEN * entries.len());
+    for (kind, offset, len, hash) in &entries {
         table.extend_from_slice(&kind.to_le_bytes());
         table.extend_from_slice(&0u32.to_le_bytes());
         table.extend_from_slice(&offset.to_le_bytes());
-        table.extend_from_slice(&(bytes.len() as u64).to_le_bytes());
-        table.extend_from_slice(&checksum(bytes).to_le_bytes());
-        layout.push(offset);
-        offset = align(offset + bytes.len() as u64);
+        table.extend_from_slice(&len.to_le_bytes());
+        table.extend_from_slice(&hash.to_le_bytes());
     }
-    let total = layout
-        .last()
-        .zip(sections.last())
-        .map_or(offset, |(o, s)| o + s.1.len() as u64);
     let mut header = Vec::with_capacity(HEADER_LEN);
     header.extend_from_slice(&MAGIC);
     header.extend_from_slice(&VERSION.to_le_bytes());
-    header.extend_from_slice(&(sections.len() as u32).to_le_bytes());
-    header.extend_from_slice(&total.to_le_bytes());
+    header.extend_from_slice(&(entries.len() as u32).to_le_bytes());
+    header.extend_from_slice(&at.to_le_bytes());
     let mut hashed = header.clone();
     hashed.extend_from_slice(&table);
     header.extend_from_slice(&checksum(&hashed).to_le_bytes());
-    w.write_all(&header)?;
-    w.write_all(&table)?;
-    let mut at = (HEADER_LEN + table.len()) as u64;
-    for (&(_, bytes), &start) in sections.iter().zip(&layout) {
-        w.write_all(&vec![0u8; (start - at) as usize])?;
-        w.write_all(bytes)?;
-        at = start + bytes.len() as u64;
-    }
+    file.set_len(at)?;
+    file.seek(SeekFrom::Start(0))?;
+    file.write_all(&header)?;
+    file.write_all(&table)?;
     Ok(())
 }
 
