@@ -129,8 +129,8 @@ pub fn generate_and_analyse(
                 hands,
             })
         })
-        .collect::<Result<_, String>>()
-        .map_err(GrowError::Analysis)?;
+        .collect::<Result<_, _>>()
+        .map_err(|e: crate::library::build::FileError| GrowError::Analysis(e.to_string()))?;
     timings.analyse += t.elapsed().as_secs_f64();
     timings.failed += clips.len() - analysed.len();
     Ok(analysed)

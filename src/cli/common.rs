@@ -1,13 +1,15 @@
 //! Arguments and helpers several subcommands share: input file lists, hand selection,
-//! label sources, and the progress bar.
-use anyhow::{bail, Context};
+//! label sources, progress, and the skip-and-report rules of batch commands (a summary,
+//! `--errors FILE`, and exit status 3 when an input was skipped unless `--allow-skips`).
+use anyhow::bail;
 use clap::{Args, ValueEnum};
+use fmgpu::batch::{find_inputs, BatchSummary, Inputs};
 use fmgpu::estimate::candidates::PassiveContext;
 use fmgpu::estimate::model::{ModelOptions, PhaseChoice, ScorerChoice};
 use fmgpu::library::build::LabelSource;
 use fmgpu::mocap::hand::HandSide;
 use indicatif::{ProgressBar, ProgressStyle};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Which hands to work on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -50,37 +52,169 @@ impl LabelArgs {
 }
 
 /// The BVH files named by `inputs`: files as given, folders searched recursively for
-/// `*.bvh` (sorted, so runs are reproducible).
+/// `*.bvh`, each file once, in path order. What cannot be searched is printed and left
+/// out; no file at all is an error. (Batch commands that count skips use
+/// [`find_bvh_inputs`].)
 pub fn collect_inputs(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    for p in inputs {
-        if p.is_dir() {
-            walk(p, &mut out).with_context(|| format!("reading folder {}", p.display()))?;
-        } else if p.exists() {
-            out.push(p.clone());
-        } else {
-            bail!("{}: no such file or folder", p.display());
-        }
+    let found = find_bvh_inputs(inputs)?;
+    for s in &found.skipped {
+        eprintln!("skipped {}", s.message);
     }
-    if out.is_empty() {
-        bail!("no .bvh files found in the inputs given");
-    }
-    Ok(out)
+    Ok(found.files)
 }
 
-fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)?
-        .map(|e| e.map(|e| e.path()))
-        .collect::<Result<_, _>>()?;
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            walk(&p, out)?;
-        } else if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh")) {
-            out.push(p);
+/// [`find_inputs`] for BVH files, with a note per duplicate and an error when nothing
+/// was found.
+pub fn find_bvh_inputs(inputs: &[PathBuf]) -> anyhow::Result<Inputs> {
+    let found = find_inputs(inputs, "bvh");
+    for (dropped, kept) in &found.duplicates {
+        eprintln!(
+            "note: {} is {} again: used once",
+            dropped.display(),
+            kept.display()
+        );
+    }
+    if found.files.is_empty() {
+        for s in &found.skipped {
+            eprintln!("skipped {}", s.message);
+        }
+        bail!("no .bvh files found in the inputs given");
+    }
+    Ok(found)
+}
+
+/// Ends a process with a chosen status (its message, if any, printed as an error).
+#[derive(Debug)]
+pub struct Exit {
+    pub code: u8,
+    pub message: Option<String>,
+}
+
+impl std::fmt::Display for Exit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.message.as_deref().unwrap_or(""))
+    }
+}
+
+impl std::error::Error for Exit {}
+
+/// Exit status of a batch command that finished its output but skipped inputs.
+pub const EXIT_SKIPPED: u8 = 3;
+
+/// `--errors FILE` and `--allow-skips`: what a batch command does with skipped inputs.
+#[derive(Args, Debug, Clone, Default)]
+pub struct SkipArgs {
+    /// Write every skipped input with its reason to FILE (JSON: used, skipped[path,
+    /// reason, message]).
+    #[arg(long, value_name = "FILE")]
+    pub errors: Option<PathBuf>,
+    /// Exit 0 even if some inputs were skipped (by default that is exit status 3).
+    #[arg(long)]
+    pub allow_skips: bool,
+}
+
+impl SkipArgs {
+    /// Prints each skip and the summary line, writes `--errors`, and fails with
+    /// [`EXIT_SKIPPED`] when anything was skipped and skips are not allowed.
+    pub fn finish(&self, summary: &BatchSummary, what: &str) -> anyhow::Result<()> {
+        for s in &summary.skipped {
+            eprintln!("skipped ({}) {}", s.reason.name(), s.message);
+        }
+        if let Some(path) = &self.errors {
+            summary.write_json(path)?;
+        }
+        if summary.skipped.is_empty() {
+            return Ok(());
+        }
+        eprintln!("{}", summary.line(what));
+        if self.allow_skips {
+            return Ok(());
+        }
+        Err(Exit {
+            code: EXIT_SKIPPED,
+            message: Some(format!(
+                "{} input(s) skipped (listed above{}); --allow-skips accepts that",
+                summary.skipped.len(),
+                self.errors
+                    .as_ref()
+                    .map(|p| format!(" and in {}", p.display()))
+                    .unwrap_or_default()
+            )),
+        }
+        .into())
+    }
+}
+
+/// Progress of a batch over files and bytes: a bar on a terminal, a plain line every ten
+/// seconds otherwise, nothing with `quiet`.
+pub struct BatchProgress {
+    bar: Option<ProgressBar>,
+    plain: bool,
+    what: String,
+    start: std::time::Instant,
+    last: std::sync::Mutex<std::time::Instant>,
+}
+
+impl BatchProgress {
+    pub fn new(what: &str, quiet: bool) -> BatchProgress {
+        use std::io::IsTerminal;
+        let terminal = std::io::stderr().is_terminal();
+        let bar = (terminal && !quiet).then(|| {
+            let bar = ProgressBar::new(0);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{prefix} [{bar:30}] {bytes}/{total_bytes} {bytes_per_sec} eta {eta} {msg}",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            bar.set_prefix(what.to_string());
+            bar
+        });
+        let now = std::time::Instant::now();
+        BatchProgress {
+            bar,
+            plain: !terminal && !quiet,
+            what: what.to_string(),
+            start: now,
+            last: std::sync::Mutex::new(now),
         }
     }
-    Ok(())
+
+    /// Reports `files` of `files_total` and `bytes` of `bytes_total` done.
+    pub fn update(&self, files: usize, files_total: usize, bytes: u64, bytes_total: u64) {
+        let secs = self.start.elapsed().as_secs_f64().max(1e-9);
+        let rate = files as f64 / secs;
+        if let Some(bar) = &self.bar {
+            bar.set_length(bytes_total);
+            bar.set_position(bytes);
+            bar.set_message(format!("{files}/{files_total} files, {rate:.0} files/s"));
+            return;
+        }
+        if !self.plain {
+            return;
+        }
+        let mut last = self.last.lock().unwrap_or_else(|e| e.into_inner());
+        let done = files == files_total;
+        if last.elapsed().as_secs() < 10 && !done {
+            return;
+        }
+        *last = std::time::Instant::now();
+        let mb = bytes as f64 / 1e6;
+        let left = (bytes_total.saturating_sub(bytes)) as f64 / (bytes as f64 / secs).max(1.0);
+        eprintln!(
+            "{}: {files}/{files_total} files, {mb:.0}/{:.0} MB, {:.1} MB/s, {rate:.1} files/s, eta {left:.0} s",
+            self.what,
+            bytes_total as f64 / 1e6,
+            mb / secs
+        );
+    }
+
+    pub fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
 }
 
 /// A progress bar on stderr for `total` files (hidden when stderr is not a terminal).
@@ -116,11 +250,11 @@ pub struct MethodArgs {
     #[arg(long, default_value = "take", value_parser = parse_passive_context)]
     pub passive_context: PassiveContext,
     /// Blend the k best retrievals (1 = the single best).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = parse_blend)]
     pub blend: usize,
     /// Weight of the wrist position next to the orientation in the retrieval DTW (0 =
     /// orientation only, as Eq. 10).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
     pub position_weight: f32,
 }
 
@@ -134,6 +268,36 @@ impl MethodArgs {
             ..ModelOptions::default()
         }
     }
+}
+
+/// A finite number in `lo..=hi` (`what` names it in the error).
+pub fn parse_in_range(s: &str, lo: f32, hi: f32, what: &str) -> Result<f32, String> {
+    let v: f32 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number"))?;
+    if !v.is_finite() || v < lo || v > hi {
+        return Err(format!("{what} must be between {lo} and {hi}, not {s}"));
+    }
+    Ok(v)
+}
+
+fn parse_blend(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(k) if (1..=1000).contains(&k) => Ok(k),
+        _ => Err(format!(
+            "blend must be a whole number from 1 to 1000, not {s}"
+        )),
+    }
+}
+
+fn parse_weight(s: &str) -> Result<f32, String> {
+    parse_in_range(s, 0.0, 1e6, "the position weight")
+}
+
+/// A smoothing σ in seconds: 0 (none) to 10 s (far wider than any gesture).
+pub fn parse_smoothing(s: &str) -> Result<f32, String> {
+    parse_in_range(s, 0.0, 10.0, "the smoothing (seconds)")
 }
 
 fn parse_phase(s: &str) -> Result<PhaseChoice, String> {

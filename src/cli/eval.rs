@@ -83,8 +83,8 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     let (library, report) = build_library(&backend, &inputs, &labels, &build, &|_, _| bar.inc(1))
         .context("computing segment features")?;
     bar.finish_and_clear();
-    for (_, why) in &report.failed {
-        eprintln!("skipped {why}");
+    for skip in &report.failed {
+        eprintln!("skipped {}", skip.message);
     }
     if library.labels.is_empty() {
         bail!("no input has a label: give --labels FILE or --label-regex RE");

@@ -94,6 +94,9 @@ fn quiet_headless_vulkan() {
 
 pub fn main() -> ExitCode {
     quiet_headless_vulkan();
+    // Before any thread starts: every thread inherits the blocked signals.
+    fmgpu::fsutil::interrupt::install();
+    quiet_stdout_errors();
     let cli = Cli::parse();
     let globals = Globals {
         backend: cli.backend,
@@ -110,11 +113,43 @@ pub fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {}", error_chain(&e));
-            ExitCode::FAILURE
-        }
+        Err(e) => match e.downcast_ref::<common::Exit>() {
+            Some(exit) => {
+                if let Some(m) = &exit.message {
+                    eprintln!("error: {m}");
+                }
+                ExitCode::from(exit.code)
+            }
+            None => {
+                eprintln!("error: {}", error_chain(&e));
+                ExitCode::FAILURE
+            }
+        },
     }
+}
+
+/// `println!` panics when standard output is closed (`fmgpu segment … | head`) or full.
+/// A closed pipe means the reader has what it wanted: exit quietly, as Unix tools do; any
+/// other write error is a one-line error and status 1, never a panic message.
+fn quiet_stdout_errors() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if let Some(why) = msg.strip_prefix("failed printing to stdout: ") {
+            if why.contains("Broken pipe") || why.contains("os error 32") {
+                std::process::exit(0);
+            }
+            fmgpu::fsutil::remove_registered_temps();
+            eprintln!("error: cannot write to standard output: {why}");
+            std::process::exit(1);
+        }
+        default(info);
+    }));
 }
 
 /// The error and its causes, `: `-joined, leaving out a cause whose text the message

@@ -238,7 +238,14 @@ impl LibraryWriter {
         if !fsutil::try_lock(&journal).map_err(write_err(&journal_path))? {
             return Err(busy(out, &journal_path));
         }
-        let mut data = File::create(&data_path).map_err(write_err(&data_path))?;
+        // Read back at the end for the finger checksum: open for both.
+        let mut data = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(&data_path)
+            .map_err(write_err(&data_path))?;
         data.write_all(&[0u8; FINGERS_OFFSET as usize])
             .map_err(write_err(&data_path))?;
         let mut w = LibraryWriter::new(out, data_path, journal_path, data, journal, build);
