@@ -10,6 +10,7 @@ mod gen_dataset;
 mod index;
 mod info;
 mod inspect;
+mod merge;
 mod segment;
 
 use clap::{Parser, Subcommand};
@@ -49,6 +50,7 @@ enum Command {
     Inspect(inspect::InspectArgs),
     Segment(segment::SegmentArgs),
     Index(index::IndexArgs),
+    Merge(merge::MergeArgs),
     Estimate(estimate::EstimateArgs),
     Eval(eval::EvalArgs),
     /// Generate a labelled gesture dataset (BVH + labels), deterministic for a seed.
@@ -105,6 +107,7 @@ pub fn main() -> ExitCode {
         Command::Inspect(args) => inspect::run(&args),
         Command::Segment(args) => segment::run(&args),
         Command::Index(args) => index::run(&globals, &args),
+        Command::Merge(args) => merge::run(&args),
         Command::Estimate(args) => estimate::run(&globals, &args),
         Command::Eval(args) => eval::run(&globals, &args),
         Command::GenDataset(args) => gen_dataset::run(args),

@@ -1,0 +1,40 @@
+//! `fmgpu merge`: combines libraries indexed from disjoint parts of one archive (`index
+//! --shard K/N`) into the library one `index` run over the whole archive writes.
+use anyhow::Context;
+use clap::Args;
+use fmgpu::fsutil::check_output;
+use fmgpu::library::merge::merge_libraries;
+use std::path::{Path, PathBuf};
+
+#[derive(Args)]
+#[command(
+    about = "Merge libraries built with `index --shard K/N` into one",
+    after_help = "Example (a Slurm array job, one shard per task):\n  fmgpu index archive/ --labels labels.csv --shard ${SLURM_ARRAY_TASK_ID}/8 -o part${SLURM_ARRAY_TASK_ID}.fmlib\n  fmgpu merge part*.fmlib -o archive.fmlib\nThe result equals `fmgpu index archive/ --labels labels.csv -o archive.fmlib`, byte for byte."
+)]
+pub struct MergeArgs {
+    /// Libraries to merge (built alike, from disjoint inputs).
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// Library file to write.
+    #[arg(short, long, value_name = "LIB.fmlib")]
+    output: PathBuf,
+}
+
+pub fn run(args: &MergeArgs) -> anyhow::Result<()> {
+    let protected: Vec<(&'static str, &Path)> = args
+        .inputs
+        .iter()
+        .map(|p| ("the input", p.as_path()))
+        .collect();
+    check_output(&args.output, &protected)?;
+    let report = merge_libraries(&args.inputs, &args.output)
+        .with_context(|| format!("merging into {}", args.output.display()))?;
+    println!(
+        "wrote {}: {} segments from {} files of {} libraries",
+        args.output.display(),
+        report.segments,
+        report.sources,
+        args.inputs.len()
+    );
+    Ok(())
+}
