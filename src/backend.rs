@@ -99,18 +99,32 @@ impl ReferenceSet for AnyRefs {
 }
 
 impl AnyBackend {
-    /// Opens the backend `choice` asks for. With `Auto` and no usable adapter this returns
-    /// the CPU backend and, as the second value, the one-line reason to warn about.
+    /// Opens the backend `choice` asks for. `Auto` takes the CPU backend when there is no
+    /// usable adapter, or when the adapter wgpu would use is a software one (lavapipe,
+    /// llvmpipe, WARP: it runs the kernels on the same CPU cores, with a driver's overhead;
+    /// `eval` on datasets_mini took 9 s there against 2.6 s on the CPU backend); the
+    /// second value then says which and why, in one line.
     pub fn open(choice: BackendChoice, opts: &GpuOptions) -> Result<(AnyBackend, Option<String>)> {
+        let cpu = || AnyBackend::Cpu(CpuBackend::new());
         match choice {
-            BackendChoice::Cpu => Ok((AnyBackend::Cpu(CpuBackend::new()), None)),
+            BackendChoice::Cpu => Ok((cpu(), None)),
             BackendChoice::Gpu => Ok((AnyBackend::Gpu(GpuBackend::open(opts)?), None)),
-            BackendChoice::Auto => match GpuBackend::open(opts) {
-                Ok(g) => Ok((AnyBackend::Gpu(g), None)),
-                Err(e) => Ok((
-                    AnyBackend::Cpu(CpuBackend::new()),
-                    Some(format!("no usable GPU ({e}); using the CPU backend")),
+            BackendChoice::Auto => match crate::gpu::chosen_adapter(opts) {
+                Ok(a) if a.device_type == "Cpu" => Ok((
+                    cpu(),
+                    Some(format!(
+                        "the only GPU adapter is {} (software, on the CPU); using the CPU \
+                         backend, which is faster there (--backend gpu uses the adapter)",
+                        a.name
+                    )),
                 )),
+                _ => match GpuBackend::open(opts) {
+                    Ok(g) => Ok((AnyBackend::Gpu(g), None)),
+                    Err(e) => Ok((
+                        cpu(),
+                        Some(format!("no usable GPU ({e}); using the CPU backend")),
+                    )),
+                },
             },
         }
     }

@@ -238,13 +238,13 @@ pub fn run(globals: &Globals, args: &DtwBenchArgs) -> anyhow::Result<()> {
 
     let mut backends: Vec<AnyBackend> = Vec::new();
     match globals.backend {
+        // Side by side: any adapter (a software one too, measured as such) and the CPU.
         BackendChoice::Auto => {
-            let b = open_backend(BackendChoice::Auto)?;
-            let is_gpu = b.as_gpu().is_some();
-            backends.push(b);
-            if is_gpu {
-                backends.push(open_backend(BackendChoice::Cpu)?);
+            match open_backend(BackendChoice::Gpu) {
+                Ok(g) => backends.push(g),
+                Err(e) => eprintln!("note: no GPU backend to measure ({e})"),
             }
+            backends.push(open_backend(BackendChoice::Cpu)?);
         }
         c => backends.push(open_backend(c)?),
     }

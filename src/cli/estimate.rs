@@ -100,8 +100,20 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
         let take = analyze_hand(&bvh, map, &analysis)
             .with_context(|| format!("{}", args.input.display()))?;
         let features = take_features(&backend, &[&take])?.remove(0);
-        let estimator = Estimator::new(&backend, &library, side, options)
-            .with_context(|| format!("fitting the {side}-hand library"))?;
+        let estimator = match Estimator::new(&backend, &library, side, options) {
+            Ok(e) => e,
+            // With both hands asked for, a hand the library cannot serve is skipped, and
+            // the other still estimated.
+            Err(e) if args.hand == HandArg::Both => {
+                eprintln!("note: skipped the {side} hand: {e}");
+                continue;
+            }
+            Err(e) => {
+                return Err(
+                    anyhow::Error::new(e).context(format!("fitting the {side}-hand library"))
+                )
+            }
+        };
         let estimates = estimator.estimate(&take, &features)?;
         let segments = estimates
             .iter()

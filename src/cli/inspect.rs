@@ -47,6 +47,11 @@ pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
     let bvh = read_bvh(&args.file)?;
     let (hands, hand_error) = match find_hands(&bvh.skeleton, args.hand_map.as_deref()) {
         Ok(h) => (Some(h), None),
+        // A hand map the user gave that does not load or fit is an error; detection that
+        // finds nothing is part of what inspect reports.
+        Err(e) if args.hand_map.is_some() => {
+            anyhow::bail!("{}: {e}", args.file.display())
+        }
         Err(e) => (None, Some(e.to_string())),
     };
     let joints = &bvh.skeleton.joints;

@@ -59,25 +59,13 @@ enum Command {
     Bench(bench::BenchArgs),
 }
 
-/// Opens the backend `--backend` chose, printing the one-line warning when `auto` falls
-/// back to the CPU.
+/// Opens the backend `--backend` chose, printing the one-line note when `auto` took the
+/// CPU (no usable adapter, or only a software one).
 pub fn open_backend(choice: BackendChoice) -> anyhow::Result<AnyBackend> {
     let opts = GpuOptions::from_env()?;
-    let (backend, warning) = AnyBackend::open(choice, &opts)?;
-    if let Some(w) = warning {
-        eprintln!("warning: {w}");
-    }
-    // lavapipe and other software adapters run the kernels on the same CPU cores, with a
-    // driver's overhead on top: say so when `auto` picked one.
-    if let (BackendChoice::Auto, AnyBackend::Gpu(g)) = (choice, &backend) {
-        let adapter = g.gpu().adapter();
-        if adapter.device_type == "Cpu" {
-            eprintln!(
-                "note: the GPU adapter is {} (software, on the CPU); `--backend cpu` is \
-                 usually faster on this machine",
-                adapter.name
-            );
-        }
+    let (backend, note) = AnyBackend::open(choice, &opts)?;
+    if let Some(n) = note {
+        eprintln!("note: {n}");
     }
     Ok(backend)
 }

@@ -1,8 +1,9 @@
 //! `fmgpu segment`: how a take is cut at its wrist-speed maxima, per hand; with a labels
 //! manifest, how well the cuts agree with the designed ones.
-use super::common::{collect_inputs, HandArg};
+use super::common::{find_bvh_inputs, parse_in_range, parse_smoothing, HandArg, SkipArgs};
 use anyhow::Context;
 use clap::Args;
+use fmgpu::batch::{BatchSummary, Skip, SkipReason};
 use fmgpu::dataset::labels::Manifest;
 use fmgpu::eval::segmentation::{match_cuts, SegmentationScore};
 use fmgpu::mocap::{find_hands, read_bvh};
@@ -27,20 +28,22 @@ pub struct SegmentArgs {
     /// Frames a found cut may lie from a designed one and still match it.
     #[arg(long, default_value_t = 10)]
     tolerance: usize,
-    /// Smoothing of the wrist speed, seconds (Gaussian σ).
-    #[arg(long, default_value_t = AnalysisOptions::default().segment.smoothing_s)]
+    /// Smoothing of the wrist speed, seconds (Gaussian σ, 0 to 10).
+    #[arg(long, default_value_t = AnalysisOptions::default().segment.smoothing_s, value_parser = parse_smoothing)]
     smoothing: f32,
-    /// Minimum prominence of a maximum, as a fraction of the take's top speed.
-    #[arg(long, default_value_t = AnalysisOptions::default().segment.min_prominence_rel)]
+    /// Minimum prominence of a maximum, as a fraction of the take's top speed (0 to 1).
+    #[arg(long, default_value_t = AnalysisOptions::default().segment.min_prominence_rel, value_parser = |s: &str| parse_in_range(s, 0.0, 1.0, "the prominence"))]
     prominence: f32,
-    /// Minimum prominence in arm lengths per second.
-    #[arg(long, default_value_t = AnalysisOptions::default().segment.min_prominence_abs)]
+    /// Minimum prominence in arm lengths per second (0 to 1000).
+    #[arg(long, default_value_t = AnalysisOptions::default().segment.min_prominence_abs, value_parser = |s: &str| parse_in_range(s, 0.0, 1000.0, "the prominence"))]
     prominence_abs: f32,
-    /// Minimum spacing of maxima, seconds.
-    #[arg(long, default_value_t = AnalysisOptions::default().segment.min_spacing_s)]
+    /// Minimum spacing of maxima, seconds (0 to 60).
+    #[arg(long, default_value_t = AnalysisOptions::default().segment.min_spacing_s, value_parser = |s: &str| parse_in_range(s, 0.0, 60.0, "the spacing"))]
     spacing: f32,
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    skips: SkipArgs,
 }
 
 #[derive(Serialize)]
@@ -58,7 +61,7 @@ struct Report {
 }
 
 pub fn run(args: &SegmentArgs) -> anyhow::Result<()> {
-    let inputs = collect_inputs(&args.inputs)?;
+    let found = find_bvh_inputs(&args.inputs)?;
     let manifest = match &args.truth {
         Some(p) => Some(Manifest::load(p).with_context(|| format!("reading {}", p.display()))?),
         None => None,
@@ -72,18 +75,32 @@ pub fn run(args: &SegmentArgs) -> anyhow::Result<()> {
         hands: Vec::new(),
         score: manifest.as_ref().map(|_| SegmentationScore::default()),
     };
-    for path in &inputs {
+    let mut summary = BatchSummary {
+        used: 0,
+        skipped: found.skipped.clone(),
+    };
+    let skip = |path: &Path, reason, message: String| Skip {
+        path: path.to_path_buf(),
+        reason,
+        message,
+    };
+    for path in &found.files {
         let bvh = match read_bvh(path) {
             Ok(b) => b,
             Err(e) => {
-                eprintln!("skipped {e}");
+                let reason = match &e {
+                    fmgpu::mocap::BvhReadError::Parse { .. } => SkipReason::Malformed,
+                    _ => SkipReason::Unreadable,
+                };
+                summary.skipped.push(skip(path, reason, e.to_string()));
                 continue;
             }
         };
         let hands = match find_hands(&bvh.skeleton, None) {
             Ok(h) => h,
             Err(e) => {
-                eprintln!("skipped {}: {e}", path.display());
+                let msg = format!("{}: {e}", path.display());
+                summary.skipped.push(skip(path, SkipReason::NoHands, msg));
                 continue;
             }
         };
@@ -91,17 +108,28 @@ pub fn run(args: &SegmentArgs) -> anyhow::Result<()> {
             .as_ref()
             .zip(args.truth.as_deref())
             .and_then(|(m, t)| m.file(&relative_to_manifest(path, t)));
+        let mut cut = Vec::new();
+        let mut failed = None;
         for map in hands
             .iter()
             .filter(|m| args.hand.sides().contains(&m.side()))
         {
-            let take =
-                analyze_hand(&bvh, map, &options).with_context(|| format!("{}", path.display()))?;
+            match analyze_hand(&bvh, map, &options) {
+                Ok(take) => cut.push((map.side(), take)),
+                Err(e) => failed = Some(format!("{}: {e}", path.display())),
+            }
+        }
+        if let Some(msg) = failed {
+            summary.skipped.push(skip(path, SkipReason::BadMotion, msg));
+            continue;
+        }
+        summary.used += 1;
+        for (side, take) in cut {
             let found: Vec<usize> = take.segments.iter().skip(1).map(|s| s.start).collect();
             let truth: Option<Vec<usize>> = labels.map(|l| {
                 l.hands
                     .iter()
-                    .filter(|h| h.hand.name() == map.side().name())
+                    .filter(|h| h.hand.name() == side.name())
                     .flat_map(|h| h.peaks.iter().map(|p| p.frame))
                     .collect()
             });
@@ -110,7 +138,7 @@ pub fn run(args: &SegmentArgs) -> anyhow::Result<()> {
             }
             report.hands.push(HandCuts {
                 file: path.display().to_string(),
-                hand: map.side().name(),
+                hand: side.name(),
                 segments: take
                     .segments
                     .iter()
@@ -120,8 +148,22 @@ pub fn run(args: &SegmentArgs) -> anyhow::Result<()> {
             });
         }
     }
+    if summary.used == 0 {
+        for s in &summary.skipped {
+            eprintln!("skipped ({}) {}", s.reason.name(), s.message);
+        }
+        anyhow::bail!(
+            "none of the {} input(s) could be segmented",
+            found.files.len()
+        );
+    }
+    print_report(args, &report)?;
+    args.skips.finish(&summary, "files")
+}
+
+fn print_report(args: &SegmentArgs, report: &Report) -> anyhow::Result<()> {
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        println!("{}", serde_json::to_string_pretty(report)?);
         return Ok(());
     }
     for h in &report.hands {

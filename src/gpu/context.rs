@@ -219,45 +219,52 @@ pub fn list_adapters(opts: &GpuOptions) -> Vec<AdapterSummary> {
         .collect()
 }
 
+/// The adapter [`Gpu::new`] would open, without opening a device (so `--backend auto`
+/// can pass over a software adapter cheaply).
+pub fn chosen_adapter(opts: &GpuOptions) -> Result<AdapterSummary, GpuError> {
+    choose_adapter(opts).map(|a| AdapterSummary::from_info(&a.get_info()))
+}
+
+fn choose_adapter(opts: &GpuOptions) -> Result<wgpu::Adapter, GpuError> {
+    let backends = opts.backends.unwrap_or_else(|| {
+        wgpu::Backends::from_env().unwrap_or(wgpu::Instance::enabled_backend_features())
+    });
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+        backends,
+        ..wgpu::InstanceDescriptor::new_without_display_handle()
+    });
+    let adapters = pollster::block_on(instance.enumerate_adapters(backends));
+    let found: Vec<String> = adapters.iter().map(describe).collect();
+    let wanted = opts
+        .adapter_name
+        .clone()
+        .or_else(|| std::env::var("WGPU_ADAPTER_NAME").ok())
+        .filter(|s| !s.trim().is_empty());
+    let mut candidates: Vec<wgpu::Adapter> = match &wanted {
+        Some(w) => {
+            let w = w.to_lowercase();
+            adapters
+                .into_iter()
+                .filter(|a| a.get_info().name.to_lowercase().contains(&w))
+                .collect()
+        }
+        None => adapters,
+    };
+    // Prefer real GPUs; among equals keep wgpu's enumeration order.
+    candidates.sort_by_key(|a| type_rank(a.get_info().device_type));
+    candidates.into_iter().next().ok_or(GpuError::NoAdapter {
+        wanted,
+        backends: format!("{backends:?}"),
+        found,
+    })
+}
+
 impl Gpu {
     /// Finds an adapter as `opts` say and opens a device with the adapter's own limits
     /// (lowered by `opts.limits`). Never panics when nothing matches: the error lists what
     /// was found.
     pub fn new(opts: &GpuOptions) -> Result<Gpu, GpuError> {
-        let backends = opts.backends.unwrap_or_else(|| {
-            wgpu::Backends::from_env().unwrap_or(wgpu::Instance::enabled_backend_features())
-        });
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
-            backends,
-            ..wgpu::InstanceDescriptor::new_without_display_handle()
-        });
-        let adapters = pollster::block_on(instance.enumerate_adapters(backends));
-        let found: Vec<String> = adapters.iter().map(describe).collect();
-        let wanted = opts
-            .adapter_name
-            .clone()
-            .or_else(|| std::env::var("WGPU_ADAPTER_NAME").ok())
-            .filter(|s| !s.trim().is_empty());
-        let mut candidates: Vec<wgpu::Adapter> = match &wanted {
-            Some(w) => {
-                let w = w.to_lowercase();
-                adapters
-                    .into_iter()
-                    .filter(|a| a.get_info().name.to_lowercase().contains(&w))
-                    .collect()
-            }
-            None => adapters,
-        };
-        // Prefer real GPUs; among equals keep wgpu's enumeration order.
-        candidates.sort_by_key(|a| type_rank(a.get_info().device_type));
-        let Some(adapter) = candidates.into_iter().next() else {
-            return Err(GpuError::NoAdapter {
-                wanted,
-                backends: format!("{backends:?}"),
-                found,
-            });
-        };
-        Gpu::from_adapter(&adapter, opts)
+        Gpu::from_adapter(&choose_adapter(opts)?, opts)
     }
 
     /// Opens a device on a given adapter (tests and embedders choose their own).

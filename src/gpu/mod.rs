@@ -11,7 +11,8 @@ pub mod layout;
 use std::sync::Arc;
 
 pub use context::{
-    list_adapters, AdapterSummary, Gpu, GpuError, GpuOptions, KernelLimits, LimitOverrides,
+    chosen_adapter, list_adapters, AdapterSummary, Gpu, GpuError, GpuOptions, KernelLimits,
+    LimitOverrides,
 };
 pub use dtw::GpuRefs;
 

@@ -55,7 +55,18 @@ pub enum AnalysisError {
     TooShort { frames: usize },
     #[error("frame time {0} s: the take has no frame rate")]
     NoFrameRate(f64),
+    #[error("frame time {frame_time:e} s ({fps:.3e} frames per second): fmgpu reads takes of {MIN_FPS} to {MAX_FPS} frames per second")]
+    ImplausibleFrameRate { frame_time: f64, fps: f64 },
+    #[error("smoothing of {0} s: it must be between 0 and {MAX_SMOOTHING_S} s")]
+    BadSmoothing(f32),
 }
+
+/// The frame rates a take may have. Far outside them (a frame time of 1e-8 s, or a
+/// minute) the file is broken, and per-frame work sized by the rate would be unbounded.
+pub const MIN_FPS: f64 = 0.1;
+pub const MAX_FPS: f64 = 10_000.0;
+/// The widest speed smoothing (seconds) an analysis accepts.
+pub const MAX_SMOOTHING_S: f32 = 10.0;
 
 /// Analyses one hand of a take.
 pub fn analyze_hand(
@@ -69,8 +80,17 @@ pub fn analyze_hand(
             frames: bvh.motion.num_frames,
         });
     }
-    if bvh.motion.frame_time <= 0.0 {
-        return Err(AnalysisError::NoFrameRate(bvh.motion.frame_time));
+    let frame_time = bvh.motion.frame_time;
+    if frame_time <= 0.0 {
+        return Err(AnalysisError::NoFrameRate(frame_time));
+    }
+    let fps = 1.0 / frame_time;
+    if !(MIN_FPS..=MAX_FPS).contains(&fps) {
+        return Err(AnalysisError::ImplausibleFrameRate { frame_time, fps });
+    }
+    let smoothing = options.segment.smoothing_s;
+    if !(0.0..=MAX_SMOOTHING_S).contains(&smoothing) {
+        return Err(AnalysisError::BadSmoothing(smoothing));
     }
     let wrist = wrist_trajectory(
         &bvh.skeleton,

@@ -105,12 +105,15 @@ pub fn speed(positions: &[Vec3], fps: f32) -> Vec<f32> {
         .collect()
 }
 
-/// Gaussian smoothing with reflected borders; `sigma` in frames (≤ 0: a copy).
+/// Gaussian smoothing with reflected borders; `sigma` in frames (≤ 0 or not finite: a
+/// copy). The kernel is cut at 3σ, and at four times the signal's length (two periods of
+/// its reflections), so the work is bounded by the data however wide σ is (a frame time
+/// of 1e-20 s once asked for a kernel of 10^19 taps).
 pub fn smooth(signal: &[f32], sigma: f32) -> Vec<f32> {
-    if sigma <= 0.0 || signal.len() < 2 {
+    if !(sigma > 0.0 && sigma.is_finite()) || signal.len() < 2 {
         return signal.to_vec();
     }
-    let radius = (3.0 * sigma).ceil() as isize;
+    let radius = (3.0 * sigma).ceil().min(4.0 * signal.len() as f32) as isize;
     let kernel: Vec<f32> = (-radius..=radius)
         .map(|k| (-0.5 * (k as f32 / sigma).powi(2)).exp())
         .collect();
@@ -271,6 +274,29 @@ mod tests {
         let sum: f32 = s.iter().sum();
         assert!((sum - 1.0).abs() < 1e-4, "{sum}");
         assert!(s[50] > s[45] && s[45] > s[40]);
+    }
+
+    #[test]
+    fn absurdly_wide_kernels_are_bounded_by_the_data() {
+        let c = vec![1.5f32; 50];
+        // 3σ = 3e18 taps uncut; cut at 200 the result is still the constant.
+        let s = smooth(&c, 1e18);
+        assert!(s.iter().all(|v| (v - 1.5).abs() < 1e-4), "{s:?}");
+        // Below the cut nothing changes: σ = 60 frames on 50 (3σ = 180 ≤ 200) equals the
+        // kernel written out in full here.
+        let x: Vec<f32> = (0..50).map(|i| (i as f32 * 0.3).sin()).collect();
+        let sigma = 60.0f32;
+        let reflect = |i: isize| -> usize {
+            let m = i.rem_euclid(98);
+            (if m < 50 { m } else { 98 - m }) as usize
+        };
+        let w = |k: isize| (-0.5 * (k as f32 / sigma).powi(2)).exp();
+        let norm: f32 = (-180..=180).map(w).sum();
+        let got = smooth(&x, sigma);
+        for t in 0..50isize {
+            let want: f32 = (-180..=180).map(|k| w(k) * x[reflect(t + k)]).sum::<f32>() / norm;
+            assert!((got[t as usize] - want).abs() < 1e-5, "{t}");
+        }
     }
 
     #[test]
