@@ -14,8 +14,6 @@ pub enum SkipReason {
     NotFound,
     /// It exists but cannot be read (permissions, an I/O error).
     Unreadable,
-    /// A folder link that leads back into a folder being searched.
-    SymlinkLoop,
     /// Not a valid BVH file (or not a valid file of the kind expected).
     Malformed,
     /// No hands were found (or the `--hand-map` does not fit the skeleton).
@@ -33,7 +31,6 @@ impl SkipReason {
         match self {
             SkipReason::NotFound => "not found",
             SkipReason::Unreadable => "unreadable",
-            SkipReason::SymlinkLoop => "symlink loop",
             SkipReason::Malformed => "malformed",
             SkipReason::NoHands => "no hands",
             SkipReason::NoFingers => "no finger motion",
@@ -62,13 +59,16 @@ pub struct Inputs {
     /// Files reached a second time (the same folder given twice, a link to a file or
     /// folder already searched): `(dropped, kept)`.
     pub duplicates: Vec<(PathBuf, PathBuf)>,
+    /// Folder links back into a folder being searched (`loop -> .`): not followed, and no
+    /// file is lost by that, since the folder they lead to is searched.
+    pub loops: Vec<PathBuf>,
 }
 
 /// The files named by `given`: files as given (any extension), folders searched
 /// recursively for files ending in `.{extension}` (case-insensitive). Links are followed,
-/// but a folder is searched once: a link back into a folder being searched is reported as
-/// a loop, a link to one searched already as a duplicate. A file reached twice (by any
-/// path) is kept once. Nothing here fails: what cannot be read is in
+/// but a folder is searched once: a link back into a folder being searched is a loop
+/// ([`Inputs::loops`]), a link to one searched already a duplicate. A file reached twice
+/// (by any path) is kept once. Nothing here fails: what cannot be read is in
 /// [`Inputs::skipped`].
 pub fn find_inputs(given: &[PathBuf], extension: &str) -> Inputs {
     let mut walk = Walk {
@@ -146,12 +146,8 @@ impl Walk {
             Err(e) => return self.skip_io(path, &e, "cannot resolve"),
         };
         if self.stack.contains(&canonical) {
-            let message = format!(
-                "{}: a link back to {} (a folder loop), not searched again",
-                path.display(),
-                canonical.display()
-            );
-            return self.skip(path, SkipReason::SymlinkLoop, message);
+            self.out.loops.push(path.to_path_buf());
+            return;
         }
         if !self.searched.insert(canonical.clone()) {
             self.out.duplicates.push((path.to_path_buf(), canonical));

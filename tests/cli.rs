@@ -124,7 +124,8 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
         "-o",
         &out_s,
     ]);
-    assert!(o.status.success(), "{}", text(&o));
+    // Exit status 3: written, but an input was skipped (--allow-skips makes that 0).
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
     assert!(text(&o).contains("skipped") && text(&o).contains("broken.bvh"));
     assert!(out.exists());
     // --strict refuses instead, and leaves the earlier library as it was.

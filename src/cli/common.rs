@@ -67,6 +67,12 @@ pub fn collect_inputs(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
 /// was found.
 pub fn find_bvh_inputs(inputs: &[PathBuf]) -> anyhow::Result<Inputs> {
     let found = find_inputs(inputs, "bvh");
+    for l in &found.loops {
+        eprintln!(
+            "note: {} links back into a folder being searched (a loop): not followed",
+            l.display()
+        );
+    }
     for (dropped, kept) in &found.duplicates {
         eprintln!(
             "note: {} is {} again: used once",

@@ -141,6 +141,15 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
     skipped.extend(coverage.missing.iter().cloned());
     skipped.append(&mut summary.skipped);
     summary.skipped = skipped;
+    if !report.written {
+        for s in &summary.skipped {
+            eprintln!("skipped ({}) {}", s.reason.name(), s.message);
+        }
+        if let Some(path) = &args.skips.errors {
+            summary.write_json(path)?;
+        }
+        bail!("no segments with finger motion in the inputs; nothing written");
+    }
     println!(
         "wrote {}: {} segments ({} active, {} passive) from {} of {} files{}, {} labels",
         args.output.display(),

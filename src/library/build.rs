@@ -613,6 +613,8 @@ pub struct IndexReport {
     pub interrupted: Option<i32>,
     /// The work files (while interrupted).
     pub work_files: Option<(PathBuf, PathBuf)>,
+    /// The library was written (not when interrupted, or when no file gave a segment).
+    pub written: bool,
 }
 
 impl IndexReport {
@@ -796,7 +798,13 @@ pub fn index_files<B: Backend>(
         report.work_files = Some((d.to_path_buf(), j.to_path_buf()));
         return Ok(report);
     }
+    if report.segments == 0 {
+        // Nothing to retrieve from: no library rather than an empty one.
+        writer.abandon();
+        return Ok(report);
+    }
     writer.finish()?;
+    report.written = true;
     Ok(report)
 }
 
