@@ -16,6 +16,7 @@ enum BenchCommand {
     Dtw(super::bench_dtw::DtwBenchArgs),
     Bvh(super::bench_bvh::BenchBvhArgs),
     Estimate(super::bench_estimate::EstimateBenchArgs),
+    Pipeline(super::bench_pipeline::PipelineBenchArgs),
 }
 
 pub fn run(globals: &Globals, args: BenchArgs) -> anyhow::Result<()> {
@@ -23,5 +24,6 @@ pub fn run(globals: &Globals, args: BenchArgs) -> anyhow::Result<()> {
         BenchCommand::Dtw(a) => super::bench_dtw::run(globals, &a),
         BenchCommand::Bvh(a) => super::bench_bvh::run(&a),
         BenchCommand::Estimate(a) => super::bench_estimate::run(globals, &a),
+        BenchCommand::Pipeline(a) => super::bench_pipeline::run(globals, &a),
     }
 }

@@ -3,6 +3,7 @@ mod bench;
 mod bench_bvh;
 mod bench_dtw;
 mod bench_estimate;
+mod bench_pipeline;
 mod common;
 mod estimate;
 mod eval;

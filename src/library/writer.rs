@@ -1,6 +1,6 @@
 //! Writing a library while it is built, in memory bounded by the batch, not the archive:
 //! finger motion goes straight into the library file as segments come (at
-//! [`FINGERS_OFFSET`](super::FINGERS_OFFSET)), each input file's segments and wrist
+//! [`FINGERS_OFFSET`]), each input file's segments and wrist
 //! trajectories into a journal beside it, and the tables at the end, from the journal.
 //! The journal also makes the build resumable: after a crash, a `kill -9` or Ctrl-C,
 //! [`LibraryWriter::open`] with `resume` replays it and carries on, and the result is the
