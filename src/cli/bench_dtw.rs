@@ -236,18 +236,7 @@ pub fn run(globals: &Globals, args: &DtwBenchArgs) -> anyhow::Result<()> {
     let refs_b = subset(&refs_a, sizes.b_refs)?;
     let set_c = subset(&refs_a, sizes.c_set)?;
 
-    let mut backends: Vec<AnyBackend> = Vec::new();
-    match globals.backend {
-        // Side by side: any adapter (a software one too, measured as such) and the CPU.
-        BackendChoice::Auto => {
-            match open_backend(BackendChoice::Gpu) {
-                Ok(g) => backends.push(g),
-                Err(e) => eprintln!("note: no GPU backend to measure ({e})"),
-            }
-            backends.push(open_backend(BackendChoice::Cpu)?);
-        }
-        c => backends.push(open_backend(c)?),
-    }
+    let backends: Vec<AnyBackend> = super::bench_backends(globals.backend)?;
     let adapter = backends
         .iter()
         .find_map(|b| b.as_gpu().map(|g| g.gpu().adapter().name.clone()));

@@ -1,10 +1,10 @@
 //! `fmgpu bench pipeline`: the whole path from BVH files to finger motion, end to end and
 //! per stage (read, FK, segmentation, features, library write, retrieval, synthesis), on
 //! an archive generated on the fly, for the GPU and the CPU backend side by side.
-use super::{open_backend, Globals};
+use super::Globals;
 use anyhow::{ensure, Context, Result};
 use clap::Args;
-use fmgpu::backend::{AnyBackend, BackendChoice};
+use fmgpu::backend::AnyBackend;
 use fmgpu::dataset::{generate_take, take_list, DatasetConfig};
 use fmgpu::engine::Backend;
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator};
@@ -333,17 +333,7 @@ pub fn run(globals: &Globals, args: &PipelineBenchArgs) -> Result<()> {
         t.elapsed().as_secs_f64(),
         archive.dir.display()
     );
-    let mut backends: Vec<AnyBackend> = Vec::new();
-    match globals.backend {
-        BackendChoice::Auto => {
-            match open_backend(BackendChoice::Gpu) {
-                Ok(g) => backends.push(g),
-                Err(e) => eprintln!("note: no GPU backend to measure ({e})"),
-            }
-            backends.push(open_backend(BackendChoice::Cpu)?);
-        }
-        c => backends.push(open_backend(c)?),
-    }
+    let backends = super::bench_backends(globals.backend)?;
     let mut runs = Vec::new();
     for b in &backends {
         eprintln!("measuring the {} backend ...", b.name());

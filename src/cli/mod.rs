@@ -71,6 +71,21 @@ pub fn open_backend(choice: BackendChoice) -> anyhow::Result<AnyBackend> {
     Ok(backend)
 }
 
+/// The backends a benchmark measures for `choice`: with `auto`, any GPU adapter (a
+/// software one too, measured as such) and the CPU side by side; otherwise the one asked.
+pub fn bench_backends(choice: BackendChoice) -> anyhow::Result<Vec<AnyBackend>> {
+    if choice != BackendChoice::Auto {
+        return Ok(vec![open_backend(choice)?]);
+    }
+    let mut backends = Vec::new();
+    match open_backend(BackendChoice::Gpu) {
+        Ok(g) => backends.push(g),
+        Err(e) => eprintln!("note: no GPU backend to measure ({e})"),
+    }
+    backends.push(open_backend(BackendChoice::Cpu)?);
+    Ok(backends)
+}
+
 /// On a machine without a desktop session (no `XDG_RUNTIME_DIR`), Mesa's device-select
 /// Vulkan layer probes Wayland and prints "error: XDG_RUNTIME_DIR is invalid" twice per
 /// instance. The layer only reorders adapters, and fmgpu picks its own, so it is turned off
