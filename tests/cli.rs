@@ -202,3 +202,233 @@ fn eval_reports_every_method_as_json() {
         ["or", "and", "sum", "printed", "gaussian", "pooled", "knn"]
     );
 }
+
+/// `strip-fingers` then `synth`: the body-only take comes back with both hands, the body
+/// channels as they were, a report that scores the fingers against the original take; with
+/// several inputs `-o` is a folder mirroring their names, a bad input is skipped with its
+/// reason and a non-zero exit, and no half-written output is left.
+#[test]
+fn synth_gives_a_body_only_take_its_fingers_back() {
+    let dir = temp_dir("synth");
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    let lib = dir.join("g.fmlib");
+    let o = fmgpu(&[
+        "index",
+        &mini("gestures"),
+        "--labels",
+        &mini("labels.csv"),
+        "-o",
+        &s(&lib),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let original = mini("freeform/debate_01.bvh");
+    let body = dir.join("body.bvh");
+    let o = fmgpu(&["strip-fingers", &original, "-o", &s(&body)]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("30 finger joints removed"),
+        "{}",
+        text(&o)
+    );
+
+    let out = dir.join("with_fingers.bvh");
+    let report = dir.join("report.json");
+    let o = fmgpu(&[
+        "synth",
+        &s(&body),
+        "--library",
+        &s(&lib),
+        "-o",
+        &s(&out),
+        "--report",
+        &s(&report),
+        "--truth",
+        &original,
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let written = fmgpu::mocap::read_bvh(&out).expect("the output reads back");
+    let input = fmgpu::mocap::read_bvh(&body).expect("body");
+    let hands = fmgpu::mocap::detect_hands(&written.skeleton).expect("hands");
+    assert!(hands
+        .get(fmgpu::mocap::HandSide::Left)
+        .is_some_and(|h| h.has_fingers()));
+    assert!(hands
+        .get(fmgpu::mocap::HandSide::Right)
+        .is_some_and(|h| h.has_fingers()));
+    // Every body joint's channels carry the input's values exactly.
+    for (j, joint) in input.skeleton.joints.iter().enumerate() {
+        let w = written.skeleton.find(&joint.name).expect("body joint kept");
+        let (a, b) = (&input.skeleton.joints[j], &written.skeleton.joints[w]);
+        assert_eq!(a.channels, b.channels, "{}", joint.name);
+        for f in 0..input.motion.num_frames {
+            let x = &input.motion.frame(f)[a.first_channel..a.first_channel + a.channels.len()];
+            let y = &written.motion.frame(f)[b.first_channel..b.first_channel + b.channels.len()];
+            assert_eq!(x, y, "{} frame {f}", joint.name);
+        }
+    }
+    let r: Value = serde_json::from_slice(&std::fs::read(&report).expect("report")).expect("json");
+    let right = r["hands"]
+        .as_array()
+        .expect("hands")
+        .iter()
+        .find(|h| h["hand"] == "right")
+        .expect("right hand");
+    assert_eq!(right["fingers_added"], true);
+    let e = &right["error"];
+    let (got, mean) = (
+        e["synthesised_deg"].as_f64().expect("error"),
+        e["library_mean_pose_deg"].as_f64().expect("mean pose"),
+    );
+    assert!(
+        got < mean,
+        "synthesised {got}° vs the library's mean pose {mean}°"
+    );
+    assert!(right["transitions"]
+        .as_array()
+        .is_some_and(|t| !t.is_empty()));
+
+    // Several inputs to a folder; a broken file among them is skipped, the rest written.
+    let inputs = dir.join("inputs");
+    std::fs::create_dir_all(inputs.join("sub")).unwrap();
+    std::fs::copy(&body, inputs.join("a.bvh")).unwrap();
+    std::fs::copy(&original, inputs.join("sub/b.bvh")).unwrap();
+    std::fs::write(inputs.join("broken.bvh"), "HIERARCHY\nROOT Hips\n{\n").unwrap();
+    let outdir = dir.join("out");
+    let o = fmgpu(&[
+        "synth",
+        &s(&inputs),
+        "--library",
+        &s(&lib),
+        "-o",
+        &s(&outdir),
+    ]);
+    assert!(
+        !o.status.success(),
+        "a skipped input must fail the run: {}",
+        text(&o)
+    );
+    assert!(text(&o).contains("broken.bvh"), "{}", text(&o));
+    assert!(outdir.join("a.bvh").is_file() && outdir.join("sub/b.bvh").is_file());
+    assert!(!outdir.join("broken.bvh").exists());
+    let leftovers: Vec<_> = walk(&outdir)
+        .into_iter()
+        .filter(|p| p.extension().is_none_or(|e| e != "bvh"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    // An output that would replace its input is refused before anything is written.
+    let o = fmgpu(&["synth", &s(&body), "--library", &s(&lib), "-o", &s(&body)]);
+    assert!(
+        !o.status.success() && text(&o).contains("replace its input"),
+        "{}",
+        text(&o)
+    );
+}
+
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).expect("dir") {
+        let p = e.expect("entry").path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
+
+#[test]
+fn truncated_exports_read_with_accept_frame_count_and_fps() {
+    let dir = temp_dir("truncated");
+    // A generated clip as a truncated export writes it: the header still says 143 frames,
+    // the data stops halfway through frame 101.
+    let clip = std::fs::read_to_string(mini("gestures/ok_01.bvh")).unwrap();
+    let rows: Vec<&str> = clip.lines().collect();
+    let frames_line = rows.iter().position(|l| *l == "Frames: 143").unwrap();
+    let first = frames_line + 2;
+    let half: Vec<&str> = rows[first + 100].split(' ').collect();
+    let cut = format!(
+        "{}\n{}\n",
+        rows[..first + 100].join("\n"),
+        half[..half.len() / 2].join(" ")
+    );
+    let path = dir.join("cut.bvh");
+    std::fs::write(&path, cut).unwrap();
+    let p = path.to_string_lossy().into_owned();
+
+    // Strict by default: an error naming the file, the line and the option.
+    let o = fmgpu(&["inspect", &p]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains("cut.bvh") && t.contains("frame count mismatch"),
+        "{t}"
+    );
+    assert!(t.contains("--accept-frame-count"), "{t}");
+
+    // Accepted: the 100 whole frames, at the rate given; one warning each, naming the lines.
+    let o = fmgpu(&["inspect", "--accept-frame-count", "--fps", "15", &p]);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("100 frames at 15.000 fps (6.67 s)"), "{out}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning:")).collect();
+    assert_eq!(warnings.len(), 2, "{err}");
+    let frames_at = format!("cut.bvh: line {}: 'Frames: 143'", frames_line + 1);
+    assert!(warnings[0].contains(&frames_at), "{err}");
+    assert!(warnings[0].contains("kept the 100 whole frames"), "{err}");
+    assert!(
+        warnings[1].contains(&format!("line {}: frame time", frames_line + 2))
+            && warnings[1].contains("(15 fps, as asked)"),
+        "{err}"
+    );
+    // The JSON says the same.
+    let o = fmgpu(&[
+        "inspect",
+        &p,
+        "--json",
+        "--accept-frame-count",
+        "--fps",
+        "15",
+    ]);
+    let v: Value = serde_json::from_slice(&o.stdout).expect("inspect --json");
+    assert_eq!(v["frames"], 100);
+    assert_eq!(v["fps"], 15.0);
+
+    // A bad rate is refused before any file is read.
+    for bad in ["0", "-3", "20000", "NaN", "fast"] {
+        let o = fmgpu(&["inspect", &format!("--fps={bad}"), &p]);
+        assert!(!o.status.success(), "--fps {bad}");
+        assert!(text(&o).contains("--fps"), "{}", text(&o));
+    }
+    // index and segment read it the same way.
+    let o = fmgpu(&["--accept-frame-count", "segment", &p]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("cut.bvh right: 0-"));
+    assert_eq!(
+        String::from_utf8_lossy(&o.stderr)
+            .matches("warning:")
+            .count(),
+        1
+    );
+    let lib = dir.join("cut.fmlib");
+    let o = fmgpu(&[
+        "index",
+        &p,
+        "--label-regex",
+        "^([a-z]+)",
+        "-o",
+        &lib.to_string_lossy(),
+        "--accept-frame-count",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(
+        String::from_utf8_lossy(&o.stderr)
+            .matches("warning:")
+            .count(),
+        1,
+        "{}",
+        text(&o)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

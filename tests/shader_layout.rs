@@ -241,8 +241,8 @@ fn every_struct_twin_matches_naga() {
     }
     assert!(errors.is_empty(), "layout drift:\n{}", errors.join("\n"));
     // Every kernel's shared structs are listed: dtw and dtw_bounds 3 each (the shared
-    // include), dtw_path 3, features 2, class_stats 2.
-    assert_eq!(twins.len(), 13, "{twins:#?}");
+    // include), dtw_path 3, features 2, class_stats 2, knn 1.
+    assert_eq!(twins.len(), 14, "{twins:#?}");
 }
 
 #[test]

@@ -38,7 +38,7 @@ fn every_shader_validates() {
         out
     };
     let kernels = wgsl_in(&dir);
-    assert_eq!(kernels.len(), 5, "{kernels:?}");
+    assert_eq!(kernels.len(), 6, "{kernels:?}");
     for path in &kernels {
         let name = path.file_name().unwrap_or_default().to_string_lossy();
         let text = std::fs::read_to_string(path).expect("readable shader");

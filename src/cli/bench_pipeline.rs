@@ -13,6 +13,7 @@ use fmgpu::library::Library;
 use fmgpu::mocap::{find_hands, parse_bvh, write_bvh, Bvh, HandSide, WriteOptions};
 use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisOptions, HandTake};
 use fmgpu::motion::segment::{segment_take, speed};
+use fmgpu::synth::{take_motion, SynthOptions};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::PathBuf;
@@ -271,18 +272,22 @@ fn run_backend(
     let t = Instant::now();
     let estimates = estimator.estimate_takes(&inputs)?;
     let retrieve = t.elapsed().as_secs_f64();
-    let segments: usize = estimates.iter().map(Vec::len).sum();
-    let layout = library
-        .layouts
-        .iter()
-        .find(|l| l.side == HandSide::Right)
-        .context("no right-hand layout")?;
+    let segments: usize = estimates.iter().map(|e| e.segments.len()).sum();
+    // Synthesis as `fmgpu synth` does it: each take's retrievals assembled into one finger
+    // motion with the default transitions (writing the BVH is `bench bvh`'s).
     let t = Instant::now();
     let mut synth_frames = 0usize;
-    for take in &estimates {
-        for e in take {
-            synth_frames += estimator.fingers(e, layout)?.len() / layout.joints.len().max(1);
-        }
+    for (take, est) in query_takes.iter().zip(&estimates) {
+        let frames = take.wrist.positions.len();
+        let motion = take_motion(
+            &library,
+            HandSide::Right,
+            est,
+            frames,
+            take.wrist.fps,
+            &SynthOptions::default(),
+        )?;
+        synth_frames += motion.frames;
     }
     let synth = t.elapsed().as_secs_f64();
     let stage = |name, seconds, amount, unit| Stage {

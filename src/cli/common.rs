@@ -3,13 +3,17 @@
 //! `--errors FILE`, and exit status 3 when an input was skipped unless `--allow-skips`).
 use anyhow::bail;
 use clap::{Args, ValueEnum};
-use fmgpu::batch::{find_inputs, BatchSummary, Inputs};
+use fmgpu::batch::{find_inputs, BatchSummary, Inputs, Skip};
 use fmgpu::estimate::candidates::PassiveContext;
+use fmgpu::estimate::frames::{FrameOptions, FrameRestrict, WindowOptions};
 use fmgpu::estimate::model::{ModelOptions, PhaseChoice, ScorerChoice};
-use fmgpu::library::build::LabelSource;
+use fmgpu::estimate::pipeline::{EstimateOptions, Method};
+use fmgpu::library::build::{FileError, LabelSource};
 use fmgpu::mocap::hand::HandSide;
+use fmgpu::mocap::{read_bvh_with, Bvh, BvhErrorKind, ReadOptions, ReadWarning};
+use fmgpu::synth::{SynthOptions, TimeMap, Transitions};
 use indicatif::{ProgressBar, ProgressStyle};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Which hands to work on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -223,6 +227,41 @@ impl BatchProgress {
     }
 }
 
+/// Reads a BVH file under the global read options, printing what they let through; a
+/// frame-count error names the option that accepts it.
+pub fn read_input(path: &Path, read: &ReadOptions) -> anyhow::Result<Bvh> {
+    read_input_or_skip(path, read).map_err(|s| anyhow::anyhow!(s.message))
+}
+
+/// [`read_input`] for batch commands: a file that cannot be read is a [`Skip`] with its
+/// reason.
+pub fn read_input_or_skip(path: &Path, read: &ReadOptions) -> Result<Bvh, Skip> {
+    match read_bvh_with(path, read) {
+        Ok((bvh, warnings)) => {
+            print_read_warnings(&warnings);
+            Ok(bvh)
+        }
+        Err(e) => {
+            let count = e
+                .parse_error()
+                .is_some_and(|p| p.kind == BvhErrorKind::FrameCountMismatch);
+            let mut skip = FileError::from(e).skip(path);
+            if count && !read.accept_frame_count {
+                skip.message
+                    .push_str("\n  (--accept-frame-count reads the whole frames the file holds)");
+            }
+            Err(skip)
+        }
+    }
+}
+
+/// One `warning:` line on stderr per warning (each file's own, so once per file).
+pub fn print_read_warnings(warnings: &[ReadWarning]) {
+    for w in warnings {
+        eprintln!("warning: {w}");
+    }
+}
+
 /// A progress bar on stderr for `total` files (hidden when stderr is not a terminal).
 pub fn progress_bar(total: usize, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(total as u64);
@@ -262,9 +301,79 @@ pub struct MethodArgs {
     /// orientation only, as Eq. 10).
     #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
     pub position_weight: f32,
+    /// Per-frame method: library frames averaged per input frame.
+    #[arg(long, default_value_t = FrameOptions::default().k as u64, value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub frames_k: u64,
+    /// Per-frame method: the wrist-motion window reaches this far before and after a frame.
+    #[arg(long, default_value_t = FrameOptions::default().window.half_width_s, value_name = "SECONDS")]
+    pub frames_window_s: f32,
+    /// Per-frame method: weights of wrist position, orientation and velocity, `P,O,V`.
+    #[arg(long, value_delimiter = ',', num_args = 1, value_name = "P,O,V")]
+    pub frames_weights: Vec<f32>,
+    /// Per-frame method: σ of the temporal smoothing of the estimated poses.
+    #[arg(long, default_value_t = FrameOptions::default().smoothing_s, value_name = "SECONDS")]
+    pub frames_smoothing_s: f32,
+    /// Per-frame method: none (neighbours from any library frame) or type (from the frames
+    /// of the segment's estimated phase and gesture type: the paper's hierarchy per frame).
+    #[arg(long, default_value = "none", value_parser = parse_restrict)]
+    pub frames_restrict: FrameRestrict,
+    /// Per-frame method: every n-th library frame is a reference.
+    #[arg(long, default_value_t = FrameOptions::default().stride)]
+    pub frames_stride: usize,
+}
+
+fn parse_restrict(s: &str) -> Result<FrameRestrict, String> {
+    FrameRestrict::parse(s).ok_or_else(|| format!("unknown restriction {s:?}: none or type"))
 }
 
 impl MethodArgs {
+    /// The estimator's options for `method` with these settings.
+    pub fn estimate_options(&self, method: Method) -> anyhow::Result<EstimateOptions> {
+        let d = FrameOptions::default();
+        let weights = match self.frames_weights.as_slice() {
+            [] => [
+                d.window.position_weight,
+                d.window.orientation_weight,
+                d.window.velocity_weight,
+            ],
+            [p, o, v] if [p, o, v].iter().all(|w| w.is_finite() && **w >= 0.0) => [*p, *o, *v],
+            w => bail!("--frames-weights {w:?}: expected three non-negative weights P,O,V"),
+        };
+        if !(self.frames_window_s.is_finite() && (0.0..=5.0).contains(&self.frames_window_s)) {
+            bail!(
+                "--frames-window-s {}: expected 0 to 5 seconds",
+                self.frames_window_s
+            );
+        }
+        if !(self.frames_smoothing_s.is_finite() && (0.0..=2.0).contains(&self.frames_smoothing_s))
+        {
+            bail!(
+                "--frames-smoothing-s {}: expected 0 to 2 seconds",
+                self.frames_smoothing_s
+            );
+        }
+        Ok(EstimateOptions {
+            method,
+            blend: self.blend.max(1),
+            position_weight: self.position_weight,
+            model: self.model_options(),
+            frames: FrameOptions {
+                window: WindowOptions {
+                    half_width_s: self.frames_window_s,
+                    samples_per_side: d.window.samples_per_side,
+                    position_weight: weights[0],
+                    orientation_weight: weights[1],
+                    velocity_weight: weights[2],
+                },
+                k: self.frames_k as usize,
+                smoothing_s: self.frames_smoothing_s,
+                restrict: self.frames_restrict,
+                stride: self.frames_stride.max(1),
+            },
+            ..EstimateOptions::default()
+        })
+    }
+
     pub fn model_options(&self) -> ModelOptions {
         ModelOptions {
             phase: self.phase,
@@ -320,4 +429,61 @@ fn parse_passive_context(s: &str) -> Result<PassiveContext, String> {
 fn parse_scorer(s: &str) -> Result<ScorerChoice, String> {
     ScorerChoice::parse(s)
         .ok_or_else(|| format!("unknown scorer {s:?}: auto, printed, gaussian, pooled or knn"))
+}
+
+/// How the estimated segments' finger motion is put together, shared by `synth` and `eval`.
+#[derive(Args, Debug, Clone)]
+pub struct SynthArgs {
+    /// Transitions between consecutive segments: local (each hand part switches at its own
+    /// best frame, the paper's §5), global (the whole hand at once, Kovar et al.), none (a
+    /// cut).
+    #[arg(long, value_enum, default_value = "local")]
+    pub transitions: TransitionsArg,
+    /// How a retrieved segment is laid onto the input's frames: dtw (along the warping
+    /// path) or uniform (evenly stretched).
+    #[arg(long, value_enum, default_value = "dtw")]
+    pub time_map: TimeMapArg,
+    /// Length of each transition blend, in seconds.
+    #[arg(long, default_value_t = SynthOptions::default().blend_s, value_name = "SECONDS")]
+    pub blend_s: f32,
+    /// How far around a segment boundary the switch frame is searched, in seconds.
+    #[arg(long, default_value_t = SynthOptions::default().search_s, value_name = "SECONDS")]
+    pub search_s: f32,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum TransitionsArg {
+    Local,
+    Global,
+    None,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum TimeMapArg {
+    Dtw,
+    Uniform,
+}
+
+impl SynthArgs {
+    pub fn options(&self) -> anyhow::Result<SynthOptions> {
+        for (name, v) in [("--blend-s", self.blend_s), ("--search-s", self.search_s)] {
+            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
+                bail!("{name} {v}: expected seconds between 0 and 10");
+            }
+        }
+        Ok(SynthOptions {
+            transitions: match self.transitions {
+                TransitionsArg::Local => Transitions::Local,
+                TransitionsArg::Global => Transitions::Global,
+                TransitionsArg::None => Transitions::None,
+            },
+            time_map: match self.time_map {
+                TimeMapArg::Dtw => TimeMap::Dtw,
+                TimeMapArg::Uniform => TimeMap::Uniform,
+            },
+            blend_s: self.blend_s,
+            search_s: self.search_s,
+            ..SynthOptions::default()
+        })
+    }
 }

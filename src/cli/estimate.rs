@@ -1,14 +1,13 @@
 //! `fmgpu estimate`: phase, gesture type and the retrieved library segment for every
 //! segment of an input's hands.
-use super::common::{HandArg, MethodArgs};
+use super::common::{read_input, HandArg, MethodArgs};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
 use fmgpu::engine::Backend;
-use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
+use fmgpu::estimate::pipeline::{Estimator, Method};
 use fmgpu::library::Library;
 use fmgpu::mocap::find_hands;
-use fmgpu::mocap::read_bvh;
 use fmgpu::motion::analysis::{analyze_hand, take_features};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -40,7 +39,8 @@ pub struct EstimateArgs {
 }
 
 fn parse_method(s: &str) -> Result<Method, String> {
-    Method::parse(s).ok_or_else(|| format!("unknown method {s:?}: mousas, flat or joerg2012"))
+    Method::parse(s)
+        .ok_or_else(|| format!("unknown method {s:?}: mousas, flat, joerg2012 or frames"))
 }
 /// One segment of `--json` (README, "estimate --json").
 #[derive(Serialize)]
@@ -78,17 +78,11 @@ struct HandOut {
 pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
     let library = Library::load(&args.library)?;
     let analysis = library.build.analysis;
-    let bvh = read_bvh(&args.input)?;
+    let bvh = read_input(&args.input, &globals.read)?;
     let hands = find_hands(&bvh.skeleton, args.hand_map.as_deref())
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.input.display()))?;
     let backend = super::open_backend(globals.backend)?;
-    let options = EstimateOptions {
-        method: args.method,
-        blend: args.method_args.blend.max(1),
-        position_weight: args.method_args.position_weight,
-        model: args.method_args.model_options(),
-        ..Default::default()
-    };
+    let options = args.method_args.estimate_options(args.method)?;
     let mut out = Vec::new();
     for side in args.hand.sides() {
         let Some(map) = hands.get(side) else {
@@ -116,6 +110,7 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
         };
         let estimates = estimator.estimate(&take, &features)?;
         let segments = estimates
+            .segments
             .iter()
             .map(|e| {
                 let best = e.retrieved.first();

@@ -1,6 +1,8 @@
 //! `fmgpu eval`: leave-one-out cross-validation of the method and its baselines over a
 //! labelled set of captures.
-use super::common::{collect_inputs, progress_bar, HandArg, LabelArgs, MethodArgs};
+use super::common::{
+    collect_inputs, print_read_warnings, progress_bar, HandArg, LabelArgs, MethodArgs, SynthArgs,
+};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
@@ -9,7 +11,7 @@ use fmgpu::engine::Backend;
 use fmgpu::estimate::model::PhaseChoice;
 use fmgpu::eval::cross_set::{cross_set, CrossSetRow, TestTake};
 use fmgpu::eval::{cross_validate_with_progress, CvMode, EvalOptions, EvalReport};
-use fmgpu::library::build::{analyse_file, build_library, BuildOptions};
+use fmgpu::library::build::{analyse_file_with_warnings, build_library, BuildOptions};
 use std::path::{Path, PathBuf};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -49,6 +51,12 @@ pub struct EvalArgs {
     hand: HandArg,
     #[command(flatten)]
     method_args: MethodArgs,
+    #[command(flatten)]
+    synth_args: SynthArgs,
+    /// Only these method rows (comma-separated, as the table names them: mousas/auto,
+    /// mousas/printed, flat, joerg2012, frames, frames/type, ...); the baselines always run.
+    #[arg(long, value_delimiter = ',', value_name = "ROWS")]
+    only: Vec<String>,
     /// Skip the finger-pose oracle (it warps every pair of segments).
     #[arg(long)]
     no_oracle: bool,
@@ -77,12 +85,14 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     let build = BuildOptions {
         hand_map: args.hand_map.clone(),
         sides: args.hand.sides(),
+        read: globals.read,
         ..Default::default()
     };
     let bar = progress_bar(inputs.len(), "reading");
     let (library, report) = build_library(&backend, &inputs, &labels, &build, &|_, _| bar.inc(1))
         .context("computing segment features")?;
     bar.finish_and_clear();
+    print_read_warnings(&report.read_warnings);
     for skip in &report.failed {
         eprintln!("skipped {}", skip.message);
     }
@@ -98,14 +108,14 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
         },
         block_s: args.block_s,
         guard_s: args.guard_s,
+        synth: args.synth_args.options()?,
+        only: args.only.clone(),
         sides: args.hand.sides(),
         oracle: !args.no_oracle,
         details: args.details,
         ..Default::default()
     };
-    options.estimate.blend = args.method_args.blend.max(1);
-    options.estimate.position_weight = args.method_args.position_weight;
-    options.estimate.model = args.method_args.model_options();
+    options.estimate = args.method_args.estimate_options(options.estimate.method)?;
     let t0 = std::time::Instant::now();
     let bar = progress_bar(0, "cross-validating");
     let mut result =
@@ -117,14 +127,7 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
     if let Some(truth) = &args.truth {
-        let rows = cross_set_report(
-            &backend,
-            &library,
-            &args.test,
-            truth,
-            args.hand_map.as_deref(),
-            &options,
-        )?;
+        let rows = cross_set_report(&backend, &library, &args.test, truth, &options, &build)?;
         result.cross_set = Some(rows);
     }
     if args.json {
@@ -159,18 +162,12 @@ fn cross_set_report<B: fmgpu::engine::Backend>(
     library: &fmgpu::library::Library,
     inputs: &[PathBuf],
     truth: &Path,
-    hand_map: Option<&Path>,
     options: &EvalOptions,
+    build: &BuildOptions,
 ) -> anyhow::Result<Vec<CrossSetRow>> {
     let manifest = Manifest::load(truth).with_context(|| format!("reading {}", truth.display()))?;
     let files = collect_inputs(inputs)?;
     let dir = truth.parent().unwrap_or(Path::new(""));
-    // The test takes are analysed as the library was, with the same hand map.
-    let build = BuildOptions {
-        analysis: library.build.analysis,
-        hand_map: hand_map.map(Path::to_path_buf),
-        sides: options.sides.clone(),
-    };
     let mut takes = Vec::new();
     for path in &files {
         let rel = path.strip_prefix(dir).unwrap_or(path);
@@ -179,11 +176,14 @@ fn cross_set_report<B: fmgpu::engine::Backend>(
             eprintln!("skipped {}: not in {}", path.display(), truth.display());
             continue;
         };
-        match analyse_file(path, &build) {
-            Ok(hands) => takes.push(TestTake {
-                hands,
-                truth: labels,
-            }),
+        match analyse_file_with_warnings(path, build) {
+            Ok((hands, warnings)) => {
+                print_read_warnings(&warnings);
+                takes.push(TestTake {
+                    hands,
+                    truth: labels,
+                })
+            }
             Err(why) => eprintln!("skipped {why}"),
         }
     }
@@ -256,6 +256,26 @@ fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f
             .map(|(s, n)| format!("{s} ×{n}"))
             .collect();
         println!("  auto scorer chose: {}", choices.join(", "));
+    }
+    if !r.transitions.is_empty() {
+        println!(
+            "\n  transitions of mousas/{} (mean Eq. 12 cost, rad²; local: each hand part at its own frame):",
+            options.estimate.model.scorer.name()
+        );
+        println!(
+            "    {:<18} {:>6} {:>10} {:>10} {:>8}",
+            "phases", "count", "global", "local", "change"
+        );
+        for c in &r.transitions {
+            println!(
+                "    {:<18} {:>6} {:>10.2e} {:>10.2e} {:>7.1}%",
+                c.phases,
+                c.count,
+                c.global_cost,
+                c.local_cost,
+                100.0 * (c.local_cost - c.global_cost) / c.global_cost.max(1e-12)
+            );
+        }
     }
     for (side, w) in &r.joerg_weights {
         println!(

@@ -1,6 +1,8 @@
 //! `fmgpu index`: builds a motion library from labelled captures with finger motion,
 //! streamed (bounded memory), resumable, and shardable over several machines.
-use super::common::{find_bvh_inputs, BatchProgress, Exit, HandArg, LabelArgs, SkipArgs};
+use super::common::{
+    find_bvh_inputs, print_read_warnings, BatchProgress, Exit, HandArg, LabelArgs, SkipArgs,
+};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
@@ -86,6 +88,7 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
         build: BuildOptions {
             hand_map: args.hand_map.clone(),
             sides: args.hand.sides(),
+            read: globals.read,
             ..Default::default()
         },
         batch_bytes: args.batch_mb << 20,
@@ -105,6 +108,7 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
     })
     .with_context(|| format!("indexing into {}", args.output.display()))?;
     progress.finish();
+    print_read_warnings(&report.read_warnings);
     if report.removed_stale {
         eprintln!(
             "note: removed the work files of an earlier, unfinished run into {} (--resume continues one)",

@@ -3,6 +3,7 @@ mod bench;
 mod bench_bvh;
 mod bench_dtw;
 mod bench_estimate;
+mod bench_knn;
 mod bench_pipeline;
 mod common;
 mod estimate;
@@ -13,10 +14,13 @@ mod info;
 mod inspect;
 mod merge;
 mod segment;
+mod strip_fingers;
+mod synth;
 
 use clap::{Parser, Subcommand};
 use fmgpu::backend::{AnyBackend, BackendChoice};
 use fmgpu::gpu::GpuOptions;
+use fmgpu::mocap::{FrameRate, ReadOptions};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -24,11 +28,12 @@ use std::process::ExitCode;
     name = "fmgpu",
     version,
     about = "Finger motion estimation and synthesis from wrist motion",
-    after_help = "Examples:\n  fmgpu inspect take.bvh\n  fmgpu index datasets_mini/gestures --labels datasets_mini/labels.csv -o gestures.fmlib\n  fmgpu estimate take.bvh --library gestures.fmlib\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu info --json"
+    after_help = "Examples:\n  fmgpu inspect take.bvh\n  fmgpu --accept-frame-count --fps 15 inspect truncated_export.bvh\n  fmgpu index datasets_mini/gestures --labels datasets_mini/labels.csv -o gestures.fmlib\n  fmgpu estimate take.bvh --library gestures.fmlib\n  fmgpu synth body.bvh --library gestures.fmlib -o body_fingers.bvh\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu info --json"
 )]
 struct Cli {
-    /// Compute backend: `auto` takes any GPU adapter (lavapipe included) and falls back to
-    /// the CPU with a warning; `gpu` fails without an adapter; `cpu` never touches wgpu.
+    /// Compute backend: `auto` takes a hardware GPU adapter, and the CPU backend (saying why,
+    /// once) when there is none or only a software one (lavapipe, llvmpipe); `gpu` takes any
+    /// adapter, a software one too, and fails without one; `cpu` never touches wgpu.
     /// WGPU_BACKEND and WGPU_ADAPTER_NAME narrow the adapter search.
     #[arg(
         long,
@@ -37,6 +42,16 @@ struct Cli {
         value_name = "auto|gpu|cpu"
     )]
     backend: BackendChoice,
+    /// Read BVH files whose MOTION data holds more or fewer frames than their `Frames:` line
+    /// declares (truncated or mis-written exports): keep every whole frame present, drop a
+    /// partial last frame, and warn on stderr. Without it such a file is an error.
+    #[arg(long, global = true)]
+    accept_frame_count: bool,
+    /// Frame rate of the BVH files, frames per second (0 < N ≤ 10000): replaces the
+    /// `Frame Time:` of every file read, with a warning where it differs (for exports whose
+    /// header is wrong); `gen-dataset` writes its files at it (default 60).
+    #[arg(long, global = true, value_name = "N")]
+    fps: Option<FrameRate>,
     #[command(subcommand)]
     command: Command,
 }
@@ -44,6 +59,8 @@ struct Cli {
 /// Options every subcommand can read.
 pub struct Globals {
     pub backend: BackendChoice,
+    /// How every BVH file is read (`--accept-frame-count`, `--fps`).
+    pub read: ReadOptions,
 }
 
 #[derive(Subcommand)]
@@ -53,6 +70,8 @@ enum Command {
     Index(index::IndexArgs),
     Merge(merge::MergeArgs),
     Estimate(estimate::EstimateArgs),
+    Synth(synth::SynthCliArgs),
+    StripFingers(strip_fingers::StripFingersArgs),
     Eval(eval::EvalArgs),
     /// Generate a labelled gesture dataset (BVH + labels), deterministic for a seed.
     GenDataset(gen_dataset::GenDatasetArgs),
@@ -106,15 +125,21 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let globals = Globals {
         backend: cli.backend,
+        read: ReadOptions {
+            accept_frame_count: cli.accept_frame_count,
+            fps: cli.fps,
+        },
     };
     let result: anyhow::Result<()> = match cli.command {
-        Command::Inspect(args) => inspect::run(&args),
-        Command::Segment(args) => segment::run(&args),
+        Command::Inspect(args) => inspect::run(&globals, &args),
+        Command::Segment(args) => segment::run(&globals, &args),
         Command::Index(args) => index::run(&globals, &args),
         Command::Merge(args) => merge::run(&args),
         Command::Estimate(args) => estimate::run(&globals, &args),
+        Command::Synth(args) => synth::run(&globals, &args),
+        Command::StripFingers(args) => strip_fingers::run(&globals, &args),
         Command::Eval(args) => eval::run(&globals, &args),
-        Command::GenDataset(args) => gen_dataset::run(args),
+        Command::GenDataset(args) => gen_dataset::run(&globals, args),
         Command::Info(args) => info::run(&globals, &args),
         Command::Bench(args) => bench::run(&globals, args),
     };

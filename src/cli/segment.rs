@@ -1,12 +1,15 @@
 //! `fmgpu segment`: how a take is cut at its wrist-speed maxima, per hand; with a labels
 //! manifest, how well the cuts agree with the designed ones.
-use super::common::{find_bvh_inputs, parse_in_range, parse_smoothing, HandArg, SkipArgs};
+use super::common::{
+    find_bvh_inputs, parse_in_range, parse_smoothing, read_input_or_skip, HandArg, SkipArgs,
+};
+use super::Globals;
 use anyhow::Context;
 use clap::Args;
 use fmgpu::batch::{BatchSummary, Skip, SkipReason};
 use fmgpu::dataset::labels::Manifest;
 use fmgpu::eval::segmentation::{match_cuts, SegmentationScore};
-use fmgpu::mocap::{find_hands, read_bvh};
+use fmgpu::mocap::find_hands;
 use fmgpu::motion::analysis::{analyze_hand, AnalysisOptions};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -60,7 +63,7 @@ struct Report {
     score: Option<SegmentationScore>,
 }
 
-pub fn run(args: &SegmentArgs) -> anyhow::Result<()> {
+pub fn run(globals: &Globals, args: &SegmentArgs) -> anyhow::Result<()> {
     let found = find_bvh_inputs(&args.inputs)?;
     let manifest = match &args.truth {
         Some(p) => Some(Manifest::load(p).with_context(|| format!("reading {}", p.display()))?),
@@ -85,14 +88,10 @@ pub fn run(args: &SegmentArgs) -> anyhow::Result<()> {
         message,
     };
     for path in &found.files {
-        let bvh = match read_bvh(path) {
+        let bvh = match read_input_or_skip(path, &globals.read) {
             Ok(b) => b,
-            Err(e) => {
-                let reason = match &e {
-                    fmgpu::mocap::BvhReadError::Parse { .. } => SkipReason::Malformed,
-                    _ => SkipReason::Unreadable,
-                };
-                summary.skipped.push(skip(path, reason, e.to_string()));
+            Err(s) => {
+                summary.skipped.push(s);
                 continue;
             }
         };

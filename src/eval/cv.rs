@@ -4,17 +4,20 @@
 //! ([`Library::hand_take`]), are estimated by [`estimate_folds`]; and the estimates are
 //! scored against the truth the library holds: phase, gesture type and finger motion.
 use crate::engine::{Backend, EngineError, Neighbor, Trajectories};
+use crate::estimate::frames::FrameRestrict;
 use crate::estimate::gesture_type::Scorer;
 use crate::estimate::joerg::JoergWeights;
 use crate::estimate::model::{PhaseChoice, PhaseClassifier, ScorerChoice};
 use crate::estimate::pipeline::{
-    estimate_folds, EstimateError, EstimateOptions, Estimator, HandIndex, Method, SegmentEstimate,
+    estimate_folds, EstimateError, EstimateOptions, Estimator, HandIndex, Method, TakeEstimate,
 };
 use crate::estimate::retrieve::{align, blended_fingers, AlignedRetrieval};
 use crate::estimate::stats::{angle_between, FeatureRow};
 use crate::library::{Library, LibraryError, LibraryTake};
 use crate::mocap::hand::HandSide;
+use crate::motion::retarget::Retarget;
 use crate::motion::Phase;
+use crate::synth::{take_motion, SynthError, SynthOptions};
 use glam::{Quat, Vec4};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -67,6 +70,11 @@ pub struct EvalOptions {
     /// it (seconds).
     pub block_s: f32,
     pub guard_s: f32,
+    /// How a held-out take's motion is put together (as `fmgpu synth` does): its finger
+    /// motion is what is scored.
+    pub synth: SynthOptions,
+    /// The method rows to run (by name, e.g. `mousas/auto`, `frames`); empty: all.
+    pub only: Vec<String>,
 }
 
 impl Default for EvalOptions {
@@ -85,6 +93,8 @@ impl Default for EvalOptions {
             details: false,
             block_s: 8.0,
             guard_s: 1.0,
+            synth: SynthOptions::default(),
+            only: Vec::new(),
         }
     }
 }
@@ -99,8 +109,9 @@ pub struct MethodReport {
     /// Fraction of truly active, labelled segments whose reported gesture type was right
     /// (a segment estimated passive reports none and counts as wrong).
     pub type_accuracy: Option<f32>,
-    /// Mean geodesic angle (degrees) between the retrieved, time-aligned finger rotations
-    /// and the true ones, over all held-out segments and finger joints.
+    /// Mean geodesic angle (degrees) between the synthesised finger rotations of the
+    /// held-out takes (assembled as `fmgpu synth` does) and the true ones, over every
+    /// finger joint of every frame of the held-out segments.
     pub finger_error_deg: Option<f32>,
     /// The share of the gap between the mean-pose and the oracle errors this method closes:
     /// G = (mean-pose − method) / (mean-pose − oracle); 0 is no better than holding the
@@ -161,6 +172,9 @@ pub struct EvalReport {
     pub auto_choices: BTreeMap<String, usize>,
     /// The Jörg weights fitted on each whole hand (what `estimate` would use).
     pub joerg_weights: Vec<(HandSide, JoergWeights)>,
+    /// The default method's transitions in the held-out takes, per phase pair: the mean
+    /// Eq. 12 cost of a global and of a local (per-part) transition (paper §6.3).
+    pub transitions: Vec<TransitionCosts>,
     /// Gesture labels, and the default method's type confusion counts (row: truth; a
     /// segment estimated passive is not counted).
     pub labels: Vec<String>,
@@ -173,6 +187,16 @@ pub struct EvalReport {
     pub cross_set: Option<Vec<crate::eval::cross_set::CrossSetRow>>,
 }
 
+/// Mean Eq. 12 costs of the transitions of one phase pair.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct TransitionCosts {
+    /// "passive→active" and the like.
+    pub phases: String,
+    pub count: usize,
+    pub global_cost: f64,
+    pub local_cost: f64,
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
     #[error(transparent)]
@@ -181,6 +205,8 @@ pub enum EvalError {
     Engine(#[from] EngineError),
     #[error(transparent)]
     Library(#[from] LibraryError),
+    #[error(transparent)]
+    Synth(#[from] SynthError),
 }
 
 /// Told how a long evaluation goes: `(stage, done, total)`; called from any thread.
@@ -261,6 +287,23 @@ pub fn finger_error(predicted: &[Quat], truth: &[Quat]) -> (f64, usize) {
     (sum, n)
 }
 
+impl EvalReport {
+    /// The running transition costs of a phase pair, added when first seen.
+    fn transition_costs(&mut self, phases: String) -> &mut TransitionCosts {
+        let i = match self.transitions.iter().position(|c| c.phases == phases) {
+            Some(i) => i,
+            None => {
+                self.transitions.push(TransitionCosts {
+                    phases,
+                    ..Default::default()
+                });
+                self.transitions.len() - 1
+            }
+        };
+        &mut self.transitions[i]
+    }
+}
+
 /// The summed frame-to-frame turn (radians) of every joint of `frames × joints` rotations.
 pub fn turning(rotations: &[Quat], joints: usize) -> f64 {
     if joints == 0 {
@@ -332,6 +375,21 @@ fn variants(options: &EvalOptions) -> Vec<Variant> {
             is_default: base.method == method,
         });
     }
+    for restrict in [FrameRestrict::None, FrameRestrict::Type] {
+        let mut o = EstimateOptions {
+            method: Method::Frames,
+            ..base
+        };
+        o.frames.restrict = restrict;
+        out.push(Variant {
+            name: match restrict {
+                FrameRestrict::None => "frames".into(),
+                r => format!("frames/{}", r.name()),
+            },
+            options: o,
+            is_default: base.method == Method::Frames && base.frames.restrict == restrict,
+        });
+    }
     out
 }
 
@@ -349,8 +407,12 @@ pub fn cross_validate_with_progress<B: Backend>(
         confusion: vec![vec![0; library.labels.len()]; library.labels.len()],
         ..Default::default()
     };
-    let variants = variants(options);
+    let mut variants = variants(options);
+    if !options.only.is_empty() {
+        variants.retain(|v| options.only.contains(&v.name));
+    }
     let mut names: Vec<String> = variants.iter().map(|v| v.name.clone()).collect();
+    names.push("rest-pose".into());
     names.push("mean-pose".into());
     if options.oracle {
         names.push("oracle".into());
@@ -384,8 +446,7 @@ pub fn cross_validate_with_progress<B: Backend>(
                 progress,
             )?;
         }
-        let i_mean = variants.len();
-        side_eval.run_baselines(&mut tallies, i_mean, progress)?;
+        side_eval.run_baselines(&mut tallies, variants.len(), progress)?;
         let whole = EstimateOptions {
             method: Method::Joerg2012,
             ..options.estimate
@@ -410,6 +471,11 @@ pub fn cross_validate_with_progress<B: Backend>(
         .map(|(name, t)| t.report(name, options.details))
         .collect();
     fill_gaps(&mut report.methods);
+    for c in &mut report.transitions {
+        c.global_cost /= c.count.max(1) as f64;
+        c.local_cost /= c.count.max(1) as f64;
+    }
+    report.transitions.sort_by(|a, b| a.phases.cmp(&b.phases));
     if options.details {
         report.segment_info = (0..library.len())
             .filter(|&i| options.sides.contains(&library.segments[i].side))
@@ -653,7 +719,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
         &self,
         fold: &Fold,
         estimator: &Estimator<'a, B>,
-        estimates: &[Vec<SegmentEstimate>],
+        estimates: &[TakeEstimate],
         variant: &Variant,
         tally: &mut Tally,
         report: &mut EvalReport,
@@ -674,9 +740,27 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
         }
         for ((t, scored), take_estimates) in fold.takes.iter().zip(estimates) {
             let take = &self.takes[*t];
+            let wrist = &take.take.wrist;
+            let motion = take_motion(
+                self.library,
+                self.index.side(),
+                take_estimates,
+                wrist.positions.len(),
+                wrist.fps,
+                &self.options.synth,
+            )?;
+            if variant.is_default {
+                for tr in &motion.transitions {
+                    let c = report.transition_costs(tr.phase_pair());
+                    c.count += 1;
+                    c.global_cost += tr.global_cost as f64;
+                    c.local_cost += tr.local_cost as f64;
+                }
+            }
+            let joints = motion.layout.joints.len();
             for &p in scored {
                 let g = take.segments[p];
-                let e = &take_estimates[p];
+                let e = &take_estimates.segments[p];
                 let truth = &self.library.segments[g as usize];
                 let o = tally.outcome(g);
                 o.phase_ok = Some(e.phase == truth.phase);
@@ -692,12 +776,16 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                         }
                     }
                 }
-                if !e.retrieved.is_empty() {
-                    let layout = &self.library.layouts[truth.layout as usize];
-                    let predicted = blended_fingers(self.library, &e.retrieved, layout)?;
-                    let real = self.library.fingers(g as usize)?;
-                    tally.add_fingers(g, &predicted, &real, layout.joints.len());
+                // The synthesised motion over the segment's frames, in the truth's rig.
+                let seg = &take.take.segments[p];
+                let mut predicted =
+                    motion.rotations[seg.start * joints..(seg.end + 1) * joints].to_vec();
+                let layout = &self.library.layouts[truth.layout as usize];
+                if *layout != motion.layout {
+                    predicted = Retarget::new(&motion.layout, layout).apply_frames(&predicted);
                 }
+                let real = self.library.fingers(g as usize)?;
+                tally.add_fingers(g, &predicted, &real, layout.joints.len());
             }
         }
         Ok(())
@@ -746,14 +834,16 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             .collect()
     }
 
-    /// The mean-pose baseline (the fold's library average hand pose held still) and the
-    /// oracle (the fold's library segment nearest in finger pose, DTW-aligned).
+    /// The still baselines — the rig's rest pose (every finger rotation zero) and the
+    /// fold's library average hand pose — and the oracle (the fold's library segment
+    /// nearest in finger pose, DTW-aligned), at `tallies[first..first + 3]`.
     fn run_baselines(
         &self,
         tallies: &mut [Tally],
-        i_mean: usize,
+        first: usize,
         progress: Progress<'_>,
     ) -> Result<(), EvalError> {
+        let (i_rest, i_mean, i_oracle) = (first, first + 1, first + 2);
         let members = self.index.members();
         // Per layout, the sum of every frame's rotations (w ≥ 0 hemisphere), so that a
         // fold's mean is the total minus its held-out part.
@@ -801,6 +891,8 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                 .collect();
             let predicted: Vec<Quat> = (0..truth.len()).map(|x| pose[x % j]).collect();
             tallies[i_mean].add_fingers(g, &predicted, &truth, j);
+            let rest = vec![Quat::IDENTITY; truth.len()];
+            tallies[i_rest].add_fingers(g, &rest, &truth, j);
         }
         if !self.options.oracle {
             return Ok(());
@@ -847,7 +939,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                 }
             }
             if let Some((_, p)) = best {
-                tallies[i_mean + 1].add_fingers(g, &p, &truth, layout.joints.len());
+                tallies[i_oracle].add_fingers(g, &p, &truth, layout.joints.len());
             }
             progress(&stage, done + 1, scored.len());
         }

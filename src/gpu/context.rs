@@ -660,6 +660,14 @@ impl Gpu {
             });
         }
         self.wait(context, Some(index))?;
+        // The context is shared: another thread's poll may be the one running these
+        // callbacks, and still be running them when this wait returns. Give it a moment,
+        // bounded by the poll timeout.
+        let since = std::time::Instant::now();
+        while lock(&results).iter().any(Option::is_none) && since.elapsed() < self.timeout {
+            let _ = self.device.poll(wgpu::PollType::Poll);
+            std::thread::sleep(Duration::from_micros(100));
+        }
         let done = lock(&results).clone();
         let mut out = Vec::with_capacity(staging.len());
         for ((st, bytes), res) in staging.iter().zip(done) {
@@ -741,6 +749,35 @@ pub struct Dispatch<'a> {
     pub groups: (u32, u32),
 }
 
+/// One binding of a [`Gpu::run_steps`] dispatch: a whole buffer, or `size` bytes of one
+/// from `offset` (a multiple of `min_uniform_buffer_offset_alignment` for a uniform block).
+#[derive(Clone, Copy, Debug)]
+pub enum Bind<'a> {
+    Whole(&'a wgpu::Buffer),
+    Window {
+        buffer: &'a wgpu::Buffer,
+        offset: u64,
+        size: u64,
+    },
+}
+
+impl<'a> Bind<'a> {
+    fn resource(&self) -> wgpu::BindingResource<'a> {
+        match *self {
+            Bind::Whole(b) => b.as_entire_binding(),
+            Bind::Window {
+                buffer,
+                offset,
+                size,
+            } => wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer,
+                offset,
+                size: wgpu::BufferSize::new(size),
+            }),
+        }
+    }
+}
+
 /// Loop iterations a kernel may run per invocation and dispatch, over all its loops.
 /// lavapipe silently ends an invocation's loops after 65535 iterations in total (llvmpipe's
 /// `LP_MAX_TGSI_LOOP_ITERATIONS`, one counter shared by every loop of the shader and by the
@@ -795,6 +832,60 @@ impl Gpu {
         }
     }
 
+    /// Runs one dispatch of `pipeline` over `groups` per entry of `steps`, in order, each
+    /// with its own bindings (group 0, in binding order), in submits of at most
+    /// `DISPATCHES_PER_SUBMIT` dispatches each waited for, and reads `reads` back after
+    /// the last: for kernels that walk their input a window at a time.
+    pub fn run_steps(
+        &self,
+        context: &str,
+        pipeline: &wgpu::ComputePipeline,
+        groups: (u32, u32),
+        steps: &[Vec<Bind<'_>>],
+        reads: &[(&wgpu::Buffer, u64)],
+    ) -> Result<Vec<Vec<u8>>, GpuError> {
+        let layout = pipeline.get_bind_group_layout(0);
+        let batches: Vec<&[Vec<Bind<'_>>]> = steps.chunks(DISPATCHES_PER_SUBMIT as usize).collect();
+        for (b, batch) in batches.iter().enumerate() {
+            let encoder = self.scoped(context, || {
+                let binds: Vec<wgpu::BindGroup> = batch
+                    .iter()
+                    .map(|step| {
+                        let entries: Vec<wgpu::BindGroupEntry<'_>> = step
+                            .iter()
+                            .enumerate()
+                            .map(|(i, b)| wgpu::BindGroupEntry {
+                                binding: i as u32,
+                                resource: b.resource(),
+                            })
+                            .collect();
+                        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                            label: None,
+                            layout: &layout,
+                            entries: &entries,
+                        })
+                    })
+                    .collect();
+                let mut encoder = self.encoder(context);
+                if groups.0 > 0 && groups.1 > 0 {
+                    let mut pass =
+                        encoder.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
+                    pass.set_pipeline(pipeline);
+                    for bind in &binds {
+                        pass.set_bind_group(0, bind, &[]);
+                        pass.dispatch_workgroups(groups.0, groups.1, 1);
+                    }
+                }
+                encoder
+            })?;
+            if b + 1 == batches.len() {
+                return self.submit_and_read(context, encoder, reads);
+            }
+            self.submit_and_wait(context, encoder)?;
+        }
+        self.submit_and_read(context, self.encoder(context), reads)
+    }
+
     /// Runs dispatch `d` `times` times (at least once), in submits of at most
     /// `DISPATCHES_PER_SUBMIT` dispatches each waited for, and reads `reads` back after the
     /// last: the driver loop of the resumable kernels.
@@ -819,6 +910,22 @@ impl Gpu {
             }
             self.submit_and_wait(context, encoder)?;
         }
+    }
+}
+
+/// The GPU context of the crate's own unit tests: `None` (after saying why) when
+/// `FMGPU_SKIP_GPU_TESTS=1` and no adapter exists; without that variable a missing
+/// adapter fails the test.
+#[cfg(test)]
+pub(crate) fn open_test_gpu() -> Option<Gpu> {
+    let skip = std::env::var("FMGPU_SKIP_GPU_TESTS").is_ok_and(|v| v.trim() == "1");
+    match GpuOptions::from_env().and_then(|o| Gpu::new(&o)) {
+        Ok(g) => Some(g),
+        Err(e) if skip => {
+            eprintln!("skipping GPU test (FMGPU_SKIP_GPU_TESTS=1): {e}");
+            None
+        }
+        Err(e) => panic!("no GPU adapter for the GPU tests: {e}"),
     }
 }
 

@@ -74,8 +74,9 @@ pub(crate) fn constant_twins() -> Vec<ConstTwin> {
     vec![const_twin!(FEATURES_SHADER, "STATE_WORDS", STATE_WORDS)]
 }
 
-/// Invocations per workgroup: a few subgroups' worth, since segments are independent.
-fn workgroup_size(gpu: &Gpu) -> u32 {
+/// Invocations per workgroup: a few subgroups' worth, since segments are independent
+/// (also the k-NN kernel's: a workgroup of queries).
+pub(crate) fn workgroup_size(gpu: &Gpu) -> u32 {
     let l = gpu.limits();
     (l.lanes() * 4)
         .min(256)

@@ -4,7 +4,7 @@
 //! offset, size and type) and the constants both sides define. Each host module lists its
 //! own twins next to their definitions (with the crate's `struct_twin!` and `const_twin!`).
 use super::context::ShaderSource;
-use super::{class_stats, dtw, dtw_bounds, dtw_path, features};
+use super::{class_stats, dtw, dtw_bounds, dtw_path, features, knn};
 
 /// One field of a Rust struct twin and the WGSL members that hold it.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -100,6 +100,7 @@ pub fn shader_sources() -> Vec<ShaderSource> {
         dtw_path::PATH_SHADER,
         features::FEATURES_SHADER,
         class_stats::STATS_SHADER,
+        knn::KNN_SHADER,
     ]
 }
 
@@ -111,6 +112,7 @@ pub fn struct_twins() -> Vec<StructTwin> {
         dtw_path::struct_twins(),
         features::struct_twins(),
         class_stats::struct_twins(),
+        knn::struct_twins(),
     ]
     .concat()
 }
@@ -123,6 +125,7 @@ pub fn constant_twins() -> Vec<ConstTwin> {
         dtw::constant_twins(),
         dtw_path::constant_twins(),
         features::constant_twins(),
+        knn::constant_twins(),
     ]
     .concat()
 }

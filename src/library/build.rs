@@ -7,7 +7,7 @@ use super::{BuildInfo, Library, LibraryError, NewSegment, SegmentData};
 use crate::batch::{BatchSummary, Skip, SkipReason};
 use crate::engine::{Backend, EngineError, SegmentFeatures};
 use crate::mocap::hand::{find_hands, HandSide};
-use crate::mocap::{read_bvh, Bvh, BvhReadError};
+use crate::mocap::{read_bvh_with, Bvh, BvhReadError, ReadOptions, ReadWarning};
 use crate::motion::analysis::{
     analyze_hand, take_features, AnalysisError, AnalysisOptions, HandTake,
 };
@@ -334,6 +334,8 @@ pub struct BuildOptions {
     pub hand_map: Option<PathBuf>,
     /// Hands to index (both when empty).
     pub sides: Vec<HandSide>,
+    /// How the input files are read.
+    pub read: ReadOptions,
 }
 
 /// What happened to each input.
@@ -345,6 +347,8 @@ pub struct BuildReport {
     /// Inputs (and hands) indexed without finger joints: their segments are skipped.
     pub hands_without_fingers: Vec<(PathBuf, HandSide)>,
     pub unlabelled: Vec<PathBuf>,
+    /// What `BuildOptions::read` let through, per input.
+    pub read_warnings: Vec<ReadWarning>,
 }
 
 /// One input file's hands, analysed.
@@ -372,9 +376,8 @@ impl FileError {
     }
 }
 
-/// Reads and analyses one input file.
-pub fn analyse_file(path: &Path, options: &BuildOptions) -> Result<Vec<HandTake>, FileError> {
-    let bvh = read_bvh(path).map_err(|e| {
+impl From<BvhReadError> for FileError {
+    fn from(e: BvhReadError) -> FileError {
         let reason = match &e {
             BvhReadError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
                 SkipReason::NotFound
@@ -386,8 +389,21 @@ pub fn analyse_file(path: &Path, options: &BuildOptions) -> Result<Vec<HandTake>
             reason,
             message: e.to_string(),
         }
-    })?;
-    analyse_bvh(&bvh, path, options)
+    }
+}
+
+/// Reads and analyses one input file (warnings from `options.read` dropped).
+pub fn analyse_file(path: &Path, options: &BuildOptions) -> Result<Vec<HandTake>, FileError> {
+    analyse_file_with_warnings(path, options).map(|(hands, _)| hands)
+}
+
+/// [`analyse_file`], with what `options.read` let through.
+pub fn analyse_file_with_warnings(
+    path: &Path,
+    options: &BuildOptions,
+) -> Result<(Vec<HandTake>, Vec<ReadWarning>), FileError> {
+    let (bvh, warnings) = read_bvh_with(path, &options.read)?;
+    Ok((analyse_bvh(&bvh, path, options)?, warnings))
 }
 
 /// Analyses the hands of a take already in memory (a generated one, say); `name` only
@@ -435,14 +451,15 @@ pub fn build_library<B: Backend>(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<(Library, BuildReport), EngineError> {
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let analysed: Vec<Result<AnalysedTake, Skip>> = inputs
+    type Analysed = Result<(AnalysedTake, Vec<ReadWarning>), Skip>;
+    let analysed: Vec<Analysed> = inputs
         .par_iter()
         .map(|path| {
-            let r = analyse_file(path, options)
-                .map(|hands| AnalysedTake {
-                    path: path.clone(),
-                    label: labels.label_for(path),
-                    hands,
+            let r = analyse_file_with_warnings(path, options)
+                .map(|(hands, warnings)| {
+                    let label = labels.label_for(path);
+                    let path = path.clone();
+                    (AnalysedTake { path, label, hands }, warnings)
                 })
                 .map_err(|e| e.skip(path));
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
@@ -454,7 +471,10 @@ pub fn build_library<B: Backend>(
     let mut takes = Vec::new();
     for a in analysed {
         match a {
-            Ok(t) => takes.push(t),
+            Ok((t, warnings)) => {
+                takes.push(t);
+                report.read_warnings.extend(warnings);
+            }
             Err(f) => report.failed.push(f),
         }
     }
@@ -615,6 +635,8 @@ pub struct IndexReport {
     pub work_files: Option<(PathBuf, PathBuf)>,
     /// The library was written (not when interrupted, or when no file gave a segment).
     pub written: bool,
+    /// What `BuildOptions::read` let through, for the files read in this run.
+    pub read_warnings: Vec<ReadWarning>,
 }
 
 impl IndexReport {
@@ -676,6 +698,7 @@ fn fingerprint(files: &[PathBuf], labels: &LabelSource, options: &BuildOptions) 
         "analysis": options.analysis,
         "sides": options.sides,
         "hand_map": options.hand_map,
+        "read": format!("{:?}", options.read),
         "labels": labels.describe(),
         "inputs": format!("{} files {:016x}", files.len(), super::checksum(names.join("\n").as_bytes())),
     })
@@ -740,7 +763,7 @@ pub fn index_files<B: Backend>(
         bytes_total: batches.iter().map(|b| b.1).sum(),
     };
     progress(state);
-    type Analysed = Vec<(PathBuf, Result<Vec<HandTake>, FileError>)>;
+    type Analysed = Vec<(PathBuf, AnalysedFile)>;
     let build_options = &options.build;
     let outcome: Result<(), IndexError> = std::thread::scope(|scope| {
         let (tx, rx) = std::sync::mpsc::sync_channel::<(Analysed, u64)>(0);
@@ -752,7 +775,7 @@ pub fn index_files<B: Backend>(
                 }
                 let analysed: Analysed = batch
                     .par_iter()
-                    .map(|p| (p.clone(), analyse_file(p, build_options)))
+                    .map(|p| (p.clone(), analyse_file_with_warnings(p, build_options)))
                     .collect();
                 if tx.send((analysed, *bytes)).is_err() {
                     break;
@@ -808,15 +831,28 @@ pub fn index_files<B: Backend>(
     Ok(report)
 }
 
+/// One input file read and analysed, with what `BuildOptions::read` let through.
+type AnalysedFile = Result<(Vec<HandTake>, Vec<ReadWarning>), FileError>;
+
 /// Measures one analysed batch on the backend and adds it to the writer, file by file.
 fn store_batch<B: Backend>(
     backend: &B,
     writer: &mut LibraryWriter,
-    batch: Vec<(PathBuf, Result<Vec<HandTake>, FileError>)>,
+    batch: Vec<(PathBuf, AnalysedFile)>,
     labels: &LabelSource,
     strict: bool,
     report: &mut IndexReport,
 ) -> Result<(), IndexError> {
+    let batch: Vec<(PathBuf, Result<Vec<HandTake>, FileError>)> = batch
+        .into_iter()
+        .map(|(path, r)| {
+            let r = r.map(|(hands, warnings)| {
+                report.read_warnings.extend(warnings);
+                hands
+            });
+            (path, r)
+        })
+        .collect();
     let with_fingers = |h: &HandTake| h.fingers.as_ref().is_some_and(|f| !f.0.joints.is_empty());
     let hands: Vec<&HandTake> = batch
         .iter()
