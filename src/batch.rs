@@ -24,6 +24,9 @@ pub enum SkipReason {
     BadMotion,
     /// Named by the labels file but not among the inputs.
     MissingInput,
+    /// Read and analysed, but its output could not be made (synthesis, retargeting onto
+    /// its rig, or writing it).
+    OutputFailed,
 }
 
 impl SkipReason {
@@ -36,6 +39,7 @@ impl SkipReason {
             SkipReason::NoFingers => "no finger motion",
             SkipReason::BadMotion => "unusable motion",
             SkipReason::MissingInput => "labelled but missing",
+            SkipReason::OutputFailed => "output failed",
         }
     }
 }

@@ -206,7 +206,8 @@ fn eval_reports_every_method_as_json() {
 /// `strip-fingers` then `synth`: the body-only take comes back with both hands, the body
 /// channels as they were, a report that scores the fingers against the original take; with
 /// several inputs `-o` is a folder mirroring their names, a bad input is skipped with its
-/// reason and a non-zero exit, and no half-written output is left.
+/// reason (on stderr and in `--errors`) and exit status 3 (0 with `--allow-skips`, 1 when
+/// nothing could be done), and no half-written output is left.
 #[test]
 fn synth_gives_a_body_only_take_its_fingers_back() {
     let dir = temp_dir("synth");
@@ -294,6 +295,7 @@ fn synth_gives_a_body_only_take_its_fingers_back() {
     std::fs::copy(&original, inputs.join("sub/b.bvh")).unwrap();
     std::fs::write(inputs.join("broken.bvh"), "HIERARCHY\nROOT Hips\n{\n").unwrap();
     let outdir = dir.join("out");
+    let errors = dir.join("errors.json");
     let o = fmgpu(&[
         "synth",
         &s(&inputs),
@@ -301,15 +303,55 @@ fn synth_gives_a_body_only_take_its_fingers_back() {
         &s(&lib),
         "-o",
         &s(&outdir),
+        "--errors",
+        &s(&errors),
     ]);
-    assert!(
-        !o.status.success(),
-        "a skipped input must fail the run: {}",
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "a skipped input must fail the run with status 3: {}",
         text(&o)
     );
     assert!(text(&o).contains("broken.bvh"), "{}", text(&o));
+    assert!(
+        text(&o).contains("used 2 files; skipped 1 (1 malformed)"),
+        "{}",
+        text(&o)
+    );
     assert!(outdir.join("a.bvh").is_file() && outdir.join("sub/b.bvh").is_file());
     assert!(!outdir.join("broken.bvh").exists());
+    let e: Value =
+        serde_json::from_slice(&std::fs::read(&errors).expect("--errors")).expect("json");
+    assert_eq!(e["used"], 2);
+    let skipped = e["skipped"].as_array().expect("skipped");
+    assert_eq!(skipped.len(), 1, "{e}");
+    assert_eq!(skipped[0]["reason"], "malformed");
+    assert!(skipped[0]["path"]
+        .as_str()
+        .is_some_and(|p| p.ends_with("broken.bvh")));
+    // --allow-skips: the same outputs, exit 0.
+    let o = fmgpu(&[
+        "synth",
+        &s(&inputs),
+        "--library",
+        &s(&lib),
+        "-o",
+        &s(&outdir),
+        "--allow-skips",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    // Nothing usable at all: status 1.
+    let o = fmgpu(&[
+        "synth",
+        &s(&inputs.join("broken.bvh")),
+        "--library",
+        &s(&lib),
+        "-o",
+        &s(&dir.join("none.bvh")),
+        "--allow-skips",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(!dir.join("none.bvh").exists());
     let leftovers: Vec<_> = walk(&outdir)
         .into_iter()
         .filter(|p| p.extension().is_none_or(|e| e != "bvh"))

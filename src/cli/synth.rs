@@ -2,17 +2,21 @@
 //! against a library, assembles the finger motion with transitions, retargets it onto the
 //! input's rig (adding finger joints to a hand-less one) and writes the BVH; optionally a
 //! JSON report per input.
-use super::common::{collect_inputs, progress_bar, read_input, HandArg, MethodArgs, SynthArgs};
+use super::common::{
+    find_bvh_inputs, progress_bar, read_input, read_input_or_skip, HandArg, MethodArgs, SkipArgs,
+    SynthArgs,
+};
 use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
+use fmgpu::batch::{BatchSummary, Skip, SkipReason};
 use fmgpu::engine::Backend;
 use fmgpu::estimate::pipeline::{Estimator, Method, SegmentEstimate, TakeEstimate};
 use fmgpu::estimate::stats::{angle_between, mean_quat};
 use fmgpu::library::Library;
 use fmgpu::mocap::hand::HandSide;
 use fmgpu::mocap::{find_hands, write_bvh, Bvh, Hands, ReadOptions, WriteOptions};
-use fmgpu::motion::analysis::{analyze_hand, take_features, HandTake};
+use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisError, HandTake};
 use fmgpu::motion::fingers::{finger_rotations, HandLayout};
 use fmgpu::motion::retarget::Retarget;
 use fmgpu::synth::{take_motion, write_fingers, Assembly, HandFingers, SynthOptions, Transition};
@@ -32,7 +36,9 @@ use std::path::{Path, PathBuf};
     after_help = "Examples:\n  fmgpu synth body.bvh --library gestures.fmlib -o body_fingers.bvh\n  \
         fmgpu synth takes/ --library gestures.fmlib -o out/ --report out/report.json\n  \
         fmgpu synth body.bvh --library gestures.fmlib -o out.bvh --truth original.bvh --transitions global\n  \
-        fmgpu synth take.bvh --library lib.fmlib -o out.bvh --hand right --method flat --blend 3"
+        fmgpu synth take.bvh --library lib.fmlib -o out.bvh --hand right --method flat --blend 3\n\n\
+        Exit status: 0 done; 3 outputs were written but inputs were skipped (see --allow-skips);\n\
+        1 nothing could be done."
 )]
 pub struct SynthCliArgs {
     /// BVH files or folders (searched recursively for *.bvh): the body motion to give
@@ -65,6 +71,8 @@ pub struct SynthCliArgs {
     /// fingers against; an input that has finger motion of its own is scored against it.
     #[arg(long, value_name = "FILE.bvh")]
     truth: Option<PathBuf>,
+    #[command(flatten)]
+    skips: SkipArgs,
 }
 
 fn parse_method(s: &str) -> Result<Method, String> {
@@ -124,9 +132,11 @@ struct Job {
 }
 
 /// Output paths: one input may go to a file; otherwise `-o` is a folder and each output
-/// keeps the input's path below the folder it was found in (or its file name).
-fn jobs(args: &SynthCliArgs) -> anyhow::Result<Vec<Job>> {
-    let files = collect_inputs(&args.inputs)?;
+/// keeps the input's path below the folder it was found in (or its file name). Also what
+/// could not be searched.
+fn jobs(args: &SynthCliArgs) -> anyhow::Result<(Vec<Job>, Vec<Skip>)> {
+    let found = find_bvh_inputs(&args.inputs)?;
+    let files = found.files;
     let to_folder = files.len() > 1 || args.output.is_dir();
     if to_folder && args.output.exists() && !args.output.is_dir() {
         bail!(
@@ -171,7 +181,7 @@ fn jobs(args: &SynthCliArgs) -> anyhow::Result<Vec<Job>> {
             );
         }
     }
-    Ok(jobs)
+    Ok((jobs, found.skipped))
 }
 
 fn same_file(a: &Path, b: &Path) -> bool {
@@ -190,7 +200,7 @@ struct Input {
 }
 
 pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
-    let jobs = jobs(args)?;
+    let (jobs, not_searched) = jobs(args)?;
     if args.truth.is_some() && jobs.len() > 1 {
         bail!("--truth scores one input; {} were given", jobs.len());
     }
@@ -225,7 +235,10 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
 
     let bar = progress_bar(jobs.len(), "synthesising");
     let mut reports = Vec::new();
-    let mut failed = 0;
+    let mut summary = BatchSummary {
+        used: 0,
+        skipped: not_searched,
+    };
     // A batch of files at a time: one search per candidate group for all their hands.
     for chunk in (0..jobs.len()).collect::<Vec<_>>().chunks(16) {
         let mut inputs = Vec::new();
@@ -237,10 +250,7 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
                     hands,
                     takes,
                 }),
-                Err(e) => {
-                    failed += 1;
-                    eprintln!("skipped {}: {e:#}", jobs[j].input.display());
-                }
+                Err(skip) => summary.skipped.push(skip),
             }
             bar.inc(1);
         }
@@ -259,10 +269,11 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
                 &per_hand,
             ) {
                 Ok(r) => reports.push(r),
-                Err(e) => {
-                    failed += 1;
-                    eprintln!("skipped {}: {e:#}", job.input.display());
-                }
+                Err(e) => summary.skipped.push(Skip {
+                    path: job.input.clone(),
+                    reason: SkipReason::OutputFailed,
+                    message: format!("{}: {e:#}", job.input.display()),
+                }),
             }
         }
     }
@@ -280,27 +291,38 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
         println!("report: {}", path.display());
     }
-    if failed > 0 {
-        bail!(
-            "{failed} of {} input(s) could not be synthesised",
-            jobs.len()
-        );
+    summary.used = reports.len();
+    if reports.is_empty() {
+        for s in &summary.skipped {
+            eprintln!("skipped ({}) {}", s.reason.name(), s.message);
+        }
+        if let Some(path) = &args.skips.errors {
+            summary.write_json(path)?;
+        }
+        bail!("none of the {} input(s) could be synthesised", jobs.len());
     }
-    Ok(())
+    args.skips.finish(&summary, "files")
 }
 
 use std::io::Write as _;
 
-/// Reads an input and analyses the hands there are estimators for.
+/// Reads an input and analyses the hands there are estimators for; a file that cannot be
+/// used is a [`Skip`] with its reason.
 fn read_take(
     path: &Path,
     read: &ReadOptions,
     args: &SynthCliArgs,
     library: &Library,
     estimators: &[Estimator<'_, impl Backend>],
-) -> anyhow::Result<(Bvh, Hands, Vec<HandTake>)> {
-    let bvh = read_input(path, read)?;
-    let hands = find_hands(&bvh.skeleton, args.hand_map.as_deref())?;
+) -> Result<(Bvh, Hands, Vec<HandTake>), Skip> {
+    let skip = |reason, message: String| Skip {
+        path: path.to_path_buf(),
+        reason,
+        message: format!("{}: {message}", path.display()),
+    };
+    let bvh = read_input_or_skip(path, read)?;
+    let hands = find_hands(&bvh.skeleton, args.hand_map.as_deref())
+        .map_err(|e| skip(SkipReason::NoHands, e.to_string()))?;
     let mut takes = Vec::new();
     for e in estimators {
         let Some(map) = hands.get(e.side()) else {
@@ -311,10 +333,17 @@ fn read_take(
             );
             continue;
         };
-        takes.push(analyze_hand(&bvh, map, &library.build.analysis)?);
+        let take = analyze_hand(&bvh, map, &library.build.analysis).map_err(|e| {
+            let reason = match e {
+                AnalysisError::Invalid(_) => SkipReason::Malformed,
+                _ => SkipReason::BadMotion,
+            };
+            skip(reason, e.to_string())
+        })?;
+        takes.push(take);
     }
     if takes.is_empty() {
-        bail!("no hand to synthesise");
+        return Err(skip(SkipReason::NoHands, "no hand to synthesise".into()));
     }
     Ok((bvh, hands, takes))
 }
