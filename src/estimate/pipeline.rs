@@ -31,7 +31,7 @@
 //! let features = take_features(&backend, &refs)?;
 //! let batch: Vec<_> = takes.iter().zip(&features).map(|(t, f)| (t, &f[..])).collect();
 //! for estimates in estimator.estimate_takes(&batch)? {
-//!     for e in &estimates {
+//!     for e in &estimates.segments {
 //!         let best = &e.retrieved[0];
 //!         println!(
 //!             "frames {}..={}: {} {:?}, library segment {}, DTW {:.3}",
