@@ -124,15 +124,28 @@ pub struct SkipArgs {
 }
 
 impl SkipArgs {
-    /// Prints each skip and the summary line, writes `--errors`, and fails with
-    /// [`EXIT_SKIPPED`] when anything was skipped and skips are not allowed.
-    pub fn finish(&self, summary: &BatchSummary, what: &str) -> anyhow::Result<()> {
+    /// Prints each skip and writes `--errors`.
+    fn report(&self, summary: &BatchSummary) -> anyhow::Result<()> {
         for s in &summary.skipped {
             eprintln!("skipped ({}) {}", s.reason.name(), s.message);
         }
         if let Some(path) = &self.errors {
             summary.write_json(path)?;
         }
+        Ok(())
+    }
+
+    /// A batch that produced nothing: the skips reported as [`SkipArgs::finish`] does, then
+    /// `why` as the error (exit status 1, whatever `--allow-skips` says).
+    pub fn nothing_done(&self, summary: &BatchSummary, why: String) -> anyhow::Result<()> {
+        self.report(summary)?;
+        bail!(why)
+    }
+
+    /// Prints each skip and the summary line, writes `--errors`, and fails with
+    /// [`EXIT_SKIPPED`] when anything was skipped and skips are not allowed.
+    pub fn finish(&self, summary: &BatchSummary, what: &str) -> anyhow::Result<()> {
+        self.report(summary)?;
         if summary.skipped.is_empty() {
             return Ok(());
         }

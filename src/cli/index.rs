@@ -146,13 +146,10 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
     skipped.append(&mut summary.skipped);
     summary.skipped = skipped;
     if !report.written {
-        for s in &summary.skipped {
-            eprintln!("skipped ({}) {}", s.reason.name(), s.message);
-        }
-        if let Some(path) = &args.skips.errors {
-            summary.write_json(path)?;
-        }
-        bail!("no segments with finger motion in the inputs; nothing written");
+        return args.skips.nothing_done(
+            &summary,
+            "no segments with finger motion in the inputs; nothing written".into(),
+        );
     }
     println!(
         "wrote {}: {} segments ({} active, {} passive) from {} of {} files{}, {} labels",

@@ -148,13 +148,11 @@ pub fn run(globals: &Globals, args: &SegmentArgs) -> anyhow::Result<()> {
         }
     }
     if summary.used == 0 {
-        for s in &summary.skipped {
-            eprintln!("skipped ({}) {}", s.reason.name(), s.message);
-        }
-        anyhow::bail!(
+        let why = format!(
             "none of the {} input(s) could be segmented",
             found.files.len()
         );
+        return args.skips.nothing_done(&summary, why);
     }
     print_report(args, &report)?;
     args.skips.finish(&summary, "files")

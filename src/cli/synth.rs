@@ -293,13 +293,8 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
     }
     summary.used = reports.len();
     if reports.is_empty() {
-        for s in &summary.skipped {
-            eprintln!("skipped ({}) {}", s.reason.name(), s.message);
-        }
-        if let Some(path) = &args.skips.errors {
-            summary.write_json(path)?;
-        }
-        bail!("none of the {} input(s) could be synthesised", jobs.len());
+        let why = format!("none of the {} input(s) could be synthesised", jobs.len());
+        return args.skips.nothing_done(&summary, why);
     }
     args.skips.finish(&summary, "files")
 }
