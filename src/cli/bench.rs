@@ -17,6 +17,7 @@ enum BenchCommand {
     Knn(super::bench_knn::KnnBenchArgs),
     Bvh(super::bench_bvh::BenchBvhArgs),
     Estimate(super::bench_estimate::EstimateBenchArgs),
+    Pipeline(super::bench_pipeline::PipelineBenchArgs),
 }
 
 pub fn run(globals: &Globals, args: BenchArgs) -> anyhow::Result<()> {
@@ -25,5 +26,6 @@ pub fn run(globals: &Globals, args: BenchArgs) -> anyhow::Result<()> {
         BenchCommand::Knn(a) => super::bench_knn::run(globals, &a),
         BenchCommand::Bvh(a) => super::bench_bvh::run(&a),
         BenchCommand::Estimate(a) => super::bench_estimate::run(globals, &a),
+        BenchCommand::Pipeline(a) => super::bench_pipeline::run(globals, &a),
     }
 }

@@ -12,7 +12,8 @@ use serde::Serialize;
 use fmgpu::engine::{Backend, Neighbor, Points};
 use fmgpu::rng::Rng;
 
-use super::bench_dtw::{bench_backends, median, process_cpu_seconds};
+use super::bench_backends;
+use super::bench_dtw::{median, process_cpu_seconds};
 use super::{open_backend, Globals};
 
 #[derive(Args)]

@@ -98,7 +98,16 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
         let take = analyze_hand(&bvh, map, &analysis)
             .with_context(|| format!("{}", args.input.display()))?;
         let features = take_features(&backend, &[&take])?.remove(0);
-        let estimator = fit_estimator(&backend, &library, &args.library, side, options)?;
+        let estimator = match fit_estimator(&backend, &library, &args.library, side, options) {
+            Ok(e) => e,
+            // With both hands asked for, a hand the library cannot serve is skipped, and
+            // the other still estimated.
+            Err(e) if args.hand == HandArg::Both => {
+                eprintln!("note: skipped the {side} hand: {e:#}");
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
         let estimates = estimator.estimate(&take, &features)?;
         let segments = estimates
             .segments

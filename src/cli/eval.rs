@@ -93,8 +93,8 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
         .context("computing segment features")?;
     bar.finish_and_clear();
     print_read_warnings(&report.read_warnings);
-    for (_, why) in &report.failed {
-        eprintln!("skipped {why}");
+    for skip in &report.failed {
+        eprintln!("skipped {}", skip.message);
     }
     if library.labels.is_empty() {
         bail!("no input has a label: give --labels FILE or --label-regex RE");

@@ -4,6 +4,7 @@ mod bench_bvh;
 mod bench_dtw;
 mod bench_estimate;
 mod bench_knn;
+mod bench_pipeline;
 mod common;
 mod estimate;
 mod eval;
@@ -11,6 +12,7 @@ mod gen_dataset;
 mod index;
 mod info;
 mod inspect;
+mod merge;
 mod segment;
 mod strip_fingers;
 mod synth;
@@ -29,8 +31,9 @@ use std::process::ExitCode;
     after_help = "Examples:\n  fmgpu inspect take.bvh\n  fmgpu --accept-frame-count --fps 15 inspect truncated_export.bvh\n  fmgpu index datasets_mini/gestures --labels datasets_mini/labels.csv -o gestures.fmlib\n  fmgpu estimate take.bvh --library gestures.fmlib\n  fmgpu synth body.bvh --library gestures.fmlib -o body_fingers.bvh\n  fmgpu eval datasets_mini/gestures --labels datasets_mini/labels.csv\n  fmgpu info --json"
 )]
 struct Cli {
-    /// Compute backend: `auto` takes any GPU adapter (lavapipe included) and falls back to
-    /// the CPU with a warning; `gpu` fails without an adapter; `cpu` never touches wgpu.
+    /// Compute backend: `auto` takes a hardware GPU adapter, and the CPU backend (saying why,
+    /// once) when there is none or only a software one (lavapipe, llvmpipe); `gpu` takes any
+    /// adapter, a software one too, and fails without one; `cpu` never touches wgpu.
     /// WGPU_BACKEND and WGPU_ADAPTER_NAME narrow the adapter search.
     #[arg(
         long,
@@ -65,6 +68,7 @@ enum Command {
     Inspect(inspect::InspectArgs),
     Segment(segment::SegmentArgs),
     Index(index::IndexArgs),
+    Merge(merge::MergeArgs),
     Estimate(estimate::EstimateArgs),
     Synth(synth::SynthCliArgs),
     StripFingers(strip_fingers::StripFingersArgs),
@@ -75,27 +79,30 @@ enum Command {
     Bench(bench::BenchArgs),
 }
 
-/// Opens the backend `--backend` chose, printing the one-line warning when `auto` falls
-/// back to the CPU.
+/// Opens the backend `--backend` chose, printing the one-line note when `auto` took the
+/// CPU (no usable adapter, or only a software one).
 pub fn open_backend(choice: BackendChoice) -> anyhow::Result<AnyBackend> {
     let opts = GpuOptions::from_env()?;
-    let (backend, warning) = AnyBackend::open(choice, &opts)?;
-    if let Some(w) = warning {
-        eprintln!("warning: {w}");
-    }
-    // lavapipe and other software adapters run the kernels on the same CPU cores, with a
-    // driver's overhead on top: say so when `auto` picked one.
-    if let (BackendChoice::Auto, AnyBackend::Gpu(g)) = (choice, &backend) {
-        let adapter = g.gpu().adapter();
-        if adapter.device_type == "Cpu" {
-            eprintln!(
-                "note: the GPU adapter is {} (software, on the CPU); `--backend cpu` is \
-                 usually faster on this machine",
-                adapter.name
-            );
-        }
+    let (backend, note) = AnyBackend::open(choice, &opts)?;
+    if let Some(n) = note {
+        eprintln!("note: {n}");
     }
     Ok(backend)
+}
+
+/// The backends a benchmark measures for `choice`: with `auto`, any GPU adapter (a
+/// software one too, measured as such) and the CPU side by side; otherwise the one asked.
+pub fn bench_backends(choice: BackendChoice) -> anyhow::Result<Vec<AnyBackend>> {
+    if choice != BackendChoice::Auto {
+        return Ok(vec![open_backend(choice)?]);
+    }
+    let mut backends = Vec::new();
+    match open_backend(BackendChoice::Gpu) {
+        Ok(g) => backends.push(g),
+        Err(e) => eprintln!("note: no GPU backend to measure ({e})"),
+    }
+    backends.push(open_backend(BackendChoice::Cpu)?);
+    Ok(backends)
 }
 
 /// On a machine without a desktop session (no `XDG_RUNTIME_DIR`), Mesa's device-select
@@ -112,6 +119,9 @@ fn quiet_headless_vulkan() {
 
 pub fn main() -> ExitCode {
     quiet_headless_vulkan();
+    // Before any thread starts: every thread inherits the blocked signals.
+    fmgpu::fsutil::interrupt::install();
+    quiet_stdout_errors();
     let cli = Cli::parse();
     let globals = Globals {
         backend: cli.backend,
@@ -124,6 +134,7 @@ pub fn main() -> ExitCode {
         Command::Inspect(args) => inspect::run(&globals, &args),
         Command::Segment(args) => segment::run(&globals, &args),
         Command::Index(args) => index::run(&globals, &args),
+        Command::Merge(args) => merge::run(&globals, &args),
         Command::Estimate(args) => estimate::run(&globals, &args),
         Command::Synth(args) => synth::run(&globals, &args),
         Command::StripFingers(args) => strip_fingers::run(&globals, &args),
@@ -134,11 +145,43 @@ pub fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {}", error_chain(&e));
-            ExitCode::FAILURE
-        }
+        Err(e) => match e.downcast_ref::<common::Exit>() {
+            Some(exit) => {
+                if let Some(m) = &exit.message {
+                    eprintln!("error: {m}");
+                }
+                ExitCode::from(exit.code)
+            }
+            None => {
+                eprintln!("error: {}", error_chain(&e));
+                ExitCode::FAILURE
+            }
+        },
     }
+}
+
+/// `println!` panics when standard output is closed (`fmgpu segment … | head`) or full.
+/// A closed pipe means the reader has what it wanted: exit quietly, as Unix tools do; any
+/// other write error is a one-line error and status 1, never a panic message.
+fn quiet_stdout_errors() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if let Some(why) = msg.strip_prefix("failed printing to stdout: ") {
+            if why.contains("Broken pipe") || why.contains("os error 32") {
+                std::process::exit(0);
+            }
+            fmgpu::fsutil::remove_registered_temps();
+            eprintln!("error: cannot write to standard output: {why}");
+            std::process::exit(1);
+        }
+        default(info);
+    }));
 }
 
 /// The error and its causes, `: `-joined, leaving out a cause whose text the message
