@@ -251,6 +251,28 @@ fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f
             .collect();
         println!("  auto phase chose: {}", choices.join(", "));
     }
+    if r.confidence_calibration.iter().any(|b| b.frames > 0) {
+        println!(
+            "  {} finger error by per-frame confidence (held-out frames):",
+            r.default_method
+        );
+        for b in &r.confidence_calibration {
+            let range = if b.from == b.to {
+                format!("{:.2}", b.from)
+            } else {
+                format!("{:.2}–{:.2}", b.from, b.to)
+            };
+            println!(
+                "    {range:>9}: {:>7} frames, {}",
+                b.frames,
+                if b.frames > 0 {
+                    format!("{:.2}°", b.error_deg)
+                } else {
+                    "-".into()
+                }
+            );
+        }
+    }
     if !r.frame_tuning_choices.is_empty() {
         println!("  per-frame tuning chose (per fold, on its kept files only):");
         for (choice, n) in &r.frame_tuning_choices {

@@ -429,7 +429,7 @@ pub struct FrameOptions {
     pub stride: usize,
     /// How far a frame's nearest neighbour may be before its pose is drawn toward the
     /// library's mean pose (a gesture the library lacks).
-    #[serde(default)]
+    #[serde(default = "Confidence::off")]
     pub confidence: Confidence,
 }
 
@@ -445,15 +445,26 @@ pub struct Confidence {
 }
 
 impl Default for Confidence {
+    /// Measured on the hard generated set with its gesture types held out (`--cv label`)
+    /// and on the real development takes: 2,4 lifts the former (G −29 % → −20 %) and costs
+    /// nothing on the others; nearer thresholds freeze the hands (see README).
     fn default() -> Self {
         Confidence {
-            near: 0.0,
-            far: 0.0,
+            near: 2.0,
+            far: 4.0,
         }
     }
 }
 
 impl Confidence {
+    /// No fallback (what libraries tuned before it existed stored).
+    pub fn off() -> Confidence {
+        Confidence {
+            near: 0.0,
+            far: 0.0,
+        }
+    }
+
     pub fn is_on(&self) -> bool {
         self.far > self.near
     }
@@ -878,6 +889,23 @@ impl<B: Backend> FrameFit<B> {
         smooth_rotations(&rotations, joints, smoothing_s.max(0.0) * neighbours.fps)
     }
 
+    /// Per frame, the confidence of its nearest neighbour's distance (1 for every frame
+    /// when [`FrameOptions::confidence`] is off or the fit has no distance scale).
+    pub fn confidences(&self, neighbours: &FrameNeighbours) -> Vec<f32> {
+        let on = self.options.confidence.is_on() && self.distance_scale > 0.0;
+        neighbours
+            .found
+            .iter()
+            .map(|row| match (on, row.first()) {
+                (true, Some(&(_, nearest))) => self
+                    .options
+                    .confidence
+                    .of(nearest.max(0.0).sqrt() / self.distance_scale),
+                _ => 1.0,
+            })
+            .collect()
+    }
+
     /// Per segment, how its frames' first `k` neighbours voted for phase and label.
     pub fn votes(&self, library: &Library, neighbours: &FrameNeighbours, k: usize) -> Vec<Votes> {
         let segments = neighbours.owner.iter().copied().max().map_or(0, |m| m + 1);
@@ -905,6 +933,7 @@ impl<B: Backend> FrameFit<B> {
         votes.resize(take.segments.len(), Votes::default());
         Ok(FrameEstimate {
             rotations: self.poses(&neighbours, k, self.options.smoothing_s),
+            confidence: self.confidences(&neighbours),
             votes,
         })
     }
@@ -941,6 +970,8 @@ impl FrameNeighbours {
 pub struct FrameEstimate {
     /// `frames × joints` in the library's working layout for the hand.
     pub rotations: Vec<Quat>,
+    /// Per frame, its confidence ([`FrameFit::confidences`]).
+    pub confidence: Vec<f32>,
     /// Per segment, how its frames' neighbours voted.
     pub votes: Vec<Votes>,
 }

@@ -200,6 +200,9 @@ pub struct TakeEstimate {
     /// the library's working layout for the hand ([`Library::working_layout`]). The segment
     /// methods leave it to synthesis to assemble their retrievals.
     pub fingers: Option<Vec<Quat>>,
+    /// The per-frame method: each frame's confidence in [0, 1] (1: its nearest library
+    /// frames are as near as a known gesture's; see [`super::frames::Confidence`]).
+    pub confidence: Option<Vec<f32>>,
 }
 
 /// One hand of a library resident on the backend: what every fit of that hand shares (its
@@ -499,6 +502,7 @@ impl<'a, B: Backend> Estimator<'a, B> {
                     chosen: FrameOptions {
                         restrict: self.options.frames.restrict,
                         stride: self.options.frames.stride,
+                        confidence: self.options.frames.confidence,
                         ..t.chosen
                     },
                     ..t.clone()
@@ -701,9 +705,11 @@ pub fn estimate_folds<'a, B: Backend>(
                 }
             })
             .collect();
+        let (fingers, confidence) = frame.map(|f| (f.rotations, f.confidence)).unzip();
         out[fold].push(TakeEstimate {
             segments,
-            fingers: frame.map(|f| f.rotations),
+            fingers,
+            confidence,
         });
     }
     Ok(out)

@@ -26,17 +26,22 @@ pub struct TuneOptions {
     pub guard_s: f32,
     /// Speed ratios (estimated over true finger speed) a choice must keep.
     pub speed_range: (f32, f32),
+    /// The untuned setting stays unless a lively trial beats it by this fraction of its
+    /// error (or it is not lively itself): the held-out units are a sample, and small
+    /// differences between settings are noise there.
+    pub margin: f32,
 }
 
 impl Default for TuneOptions {
     fn default() -> Self {
         TuneOptions {
-            units: 12,
-            unit_s: 15.0,
+            units: 64,
+            unit_s: 10.0,
             min_takes: 6,
             block_s: 8.0,
             guard_s: 1.0,
             speed_range: (0.6, 1.5),
+            margin: 0.03,
         }
     }
 }
@@ -240,7 +245,12 @@ pub fn tune_frames<B: Backend>(
             }
         }
     }
-    if let Some(best) = choose(&tuning.trials, options.speed_range) {
+    let untuned = tuning
+        .trials
+        .iter()
+        .find(|t| t.window == base.window && t.k == base.k && t.smoothing_s == base.smoothing_s)
+        .copied();
+    if let Some(best) = choose(&tuning.trials, untuned, options) {
         tuning.chosen = FrameOptions {
             window: best.window,
             k: best.k,
@@ -275,9 +285,24 @@ pub fn tune_library<B: Backend>(
     Ok(tunings)
 }
 
-/// The most accurate trial whose speed ratio is in `range`; when none is, the one whose
-/// speed ratio is closest to the range (a frozen or jittering hand is not a choice).
-fn choose(trials: &[Trial], (lo, hi): (f32, f32)) -> Option<Trial> {
+/// The most accurate trial whose speed ratio is in range; when none is, the one whose
+/// speed ratio is closest to the range (a frozen or jittering hand is not a choice). The
+/// `untuned` trial, when lively, stays unless the best beats it by the margin.
+fn choose(trials: &[Trial], untuned: Option<Trial>, options: &TuneOptions) -> Option<Trial> {
+    let best = most_accurate_lively(trials, options.speed_range)?;
+    match untuned {
+        Some(u)
+            if (options.speed_range.0..=options.speed_range.1).contains(&u.speed_ratio)
+                && best.error_deg > u.error_deg * (1.0 - options.margin) =>
+        {
+            Some(u)
+        }
+        _ => Some(best),
+    }
+}
+
+/// The most accurate trial whose speed ratio is in `range`, else the nearest to the range.
+fn most_accurate_lively(trials: &[Trial], (lo, hi): (f32, f32)) -> Option<Trial> {
     let off_range = |t: &Trial| {
         if t.speed_ratio < lo {
             (lo / t.speed_ratio.max(1e-6)).ln()
@@ -372,11 +397,20 @@ mod tests {
 
     #[test]
     fn the_choice_is_the_most_accurate_lively_one() {
+        let options = TuneOptions::default();
         let trials = [trial(5.0, 0.3), trial(6.0, 0.9), trial(6.5, 1.0)];
-        assert_eq!(choose(&trials, (0.6, 1.5)), Some(trials[1]));
+        assert_eq!(choose(&trials, None, &options), Some(trials[1]));
         // None in range: the nearest to it, not the most accurate.
         let frozen = [trial(5.0, 0.2), trial(7.0, 0.5)];
-        assert_eq!(choose(&frozen, (0.6, 1.5)), Some(frozen[1]));
+        assert_eq!(choose(&frozen, None, &options), Some(frozen[1]));
+        // A lively untuned setting within the margin stays; beaten by more, it goes.
+        let near = [trial(6.0, 0.9), trial(6.1, 1.0)];
+        assert_eq!(choose(&near, Some(near[1]), &options), Some(near[1]));
+        let far = [trial(5.0, 0.9), trial(6.1, 1.0)];
+        assert_eq!(choose(&far, Some(far[1]), &options), Some(far[0]));
+        // An untuned setting that freezes the hands goes whatever its error.
+        let still = [trial(6.0, 0.9), trial(5.9, 0.4)];
+        assert_eq!(choose(&still, Some(still[1]), &options), Some(still[0]));
     }
 
     #[test]

@@ -174,6 +174,9 @@ pub struct EvalReport {
     pub auto_phase_choices: BTreeMap<String, usize>,
     /// How often `auto` chose each scorer across the folds.
     pub auto_choices: BTreeMap<String, usize>,
+    /// The default method's finger error against its per-frame confidence (the per-frame
+    /// method only): held-out frames binned by confidence.
+    pub confidence_calibration: Vec<CalibrationBin>,
     /// How often the default method's per-frame tuning chose each setting across the folds
     /// (tuned inside each fold on its kept items only).
     pub frame_tuning_choices: BTreeMap<String, usize>,
@@ -202,6 +205,33 @@ pub struct TransitionCosts {
     pub count: usize,
     pub global_cost: f64,
     pub local_cost: f64,
+}
+
+/// Held-out frames whose confidence lies in `[from, to)` (the last bin: exactly 1).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CalibrationBin {
+    pub from: f32,
+    pub to: f32,
+    pub frames: usize,
+    /// Mean finger joint angle to the truth over those frames, degrees.
+    pub error_deg: f32,
+}
+
+/// The confidence bins of [`EvalReport::confidence_calibration`]: quarters, then exactly 1.
+const CONFIDENCE_BINS: [(f32, f32); 5] = [
+    (0.0, 0.25),
+    (0.25, 0.5),
+    (0.5, 0.75),
+    (0.75, 1.0),
+    (1.0, 1.0),
+];
+
+fn confidence_bin(c: f32) -> usize {
+    if c >= 1.0 {
+        4
+    } else {
+        ((c.max(0.0) * 4.0) as usize).min(3)
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -862,7 +892,32 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                     predicted = Retarget::new(&motion.layout, layout).apply_frames(&predicted);
                 }
                 let real = self.library.fingers(g as usize)?;
-                tally.add_fingers(g, &predicted, &real, layout.joints.len());
+                let j = layout.joints.len();
+                tally.add_fingers(g, &predicted, &real, j);
+                if let (true, Some(confidence), true) =
+                    (variant.is_default, &take_estimates.confidence, j > 0)
+                {
+                    let bins = &mut report.confidence_calibration;
+                    if bins.is_empty() {
+                        *bins = CONFIDENCE_BINS
+                            .iter()
+                            .map(|&(from, to)| CalibrationBin {
+                                from,
+                                to,
+                                ..Default::default()
+                            })
+                            .collect();
+                    }
+                    for (f, (p, r)) in predicted.chunks(j).zip(real.chunks(j)).enumerate() {
+                        let c = confidence.get(seg.start + f).copied().unwrap_or(1.0);
+                        let bin = &mut bins[confidence_bin(c)];
+                        let (sum, n) = finger_error(p, r);
+                        // Running mean, so the report needs no second pass.
+                        bin.frames += 1;
+                        bin.error_deg +=
+                            ((sum / n.max(1) as f64) as f32 - bin.error_deg) / bin.frames as f32;
+                    }
+                }
             }
         }
         Ok(())
