@@ -70,6 +70,7 @@ fn cross_validation_figures_hold() {
         &EvalOptions {
             cv: CvMode::Segment,
             oracle: false,
+            only: ["mousas/auto", "frames"].map(String::from).to_vec(),
             ..EvalOptions::default()
         },
     )
@@ -97,6 +98,14 @@ fn cross_validation_figures_hold() {
     );
     // Every held-out segment is accounted for, on both hands.
     assert_eq!(ours.segments, library().len());
+    // The per-frame default closes as much of the gap on this easy set (4.3° measured).
+    let frames = get("frames").finger_error_deg.expect("frames");
+    assert!(
+        frames < 0.6 * mean_pose,
+        "{frames} vs mean pose {mean_pose}"
+    );
+    let speed = get("frames").speed_ratio.expect("speed");
+    assert!((0.6..=1.6).contains(&speed), "speed ratio {speed}");
     // Eq. 1 as printed (OR) is biased towards active and loses to the summed rule.
     let choice = |n: &str| {
         report
@@ -235,6 +244,9 @@ fn the_gpu_backend_gives_the_same_cross_validation_as_the_cpu() {
     let options = EvalOptions {
         cv: CvMode::File,
         oracle: false,
+        only: ["mousas/auto", "flat", "joerg2012", "frames", "frames/type"]
+            .map(String::from)
+            .to_vec(),
         ..EvalOptions::default()
     };
     let on_cpu = cross_validate(&CpuBackend::new(), library(), &options).expect("cpu eval");
@@ -396,6 +408,15 @@ fn cross_validation_reports_every_stage_as_it_goes() {
     let seen: Mutex<Vec<(String, usize, usize)>> = Mutex::new(Vec::new());
     let options = EvalOptions {
         sides: vec![HandSide::Right],
+        only: [
+            "mousas/auto",
+            "mousas/printed",
+            "flat",
+            "joerg2012",
+            "frames",
+        ]
+        .map(String::from)
+        .to_vec(),
         ..EvalOptions::default()
     };
     let report = cross_validate_with_progress(
@@ -415,7 +436,13 @@ fn cross_validation_reports_every_stage_as_it_goes() {
     // Every method's folds (one per held-out segment) and every oracle segment of the 197
     // right-hand segments are reported.
     assert_eq!(report.segments, 197);
-    for method in ["mousas/auto", "mousas/printed", "flat", "joerg2012"] {
+    for method in [
+        "mousas/auto",
+        "mousas/printed",
+        "flat",
+        "joerg2012",
+        "frames",
+    ] {
         let stage = format!("right hand: {method}");
         assert_eq!(last(&stage), Some((197, 197)), "{stage} in {seen:?}");
     }

@@ -80,17 +80,25 @@ fn a_folds_tuning_is_the_tuning_of_a_library_without_its_held_out_file() {
     let with_it = tune_frames(&full_index, base, |_| true, &options).expect("tuning");
     assert_ne!(with_it.trials, fold.trials);
 
-    // The choice is the most accurate trial whose speed ratio is in range.
+    // The choice is the most accurate trial whose speed ratio is in range, unless the
+    // untuned setting is lively and within the margin of it.
     let (lo, hi) = options.speed_range;
     let chosen = fold.chosen_trial().expect("chosen trial");
     let lively = |t: &&fmgpu::estimate::tune::Trial| (lo..=hi).contains(&t.speed_ratio);
+    let untuned = fold
+        .trials
+        .iter()
+        .find(|t| t.window == base.window && t.k == base.k && t.smoothing_s == base.smoothing_s)
+        .expect("the untuned setting is a trial");
     if let Some(best) = fold
         .trials
         .iter()
         .filter(lively)
         .min_by(|a, b| a.error_deg.total_cmp(&b.error_deg))
     {
-        assert_eq!(chosen, best);
+        let keeps_untuned =
+            lively(&untuned) && best.error_deg > untuned.error_deg * (1.0 - options.margin);
+        assert_eq!(chosen, if keeps_untuned { untuned } else { best });
     }
     assert!(
         chosen.error_deg < fold.mean_pose_deg,

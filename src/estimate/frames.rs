@@ -725,7 +725,7 @@ impl<B: Backend> FrameFit<B> {
         Ok(fit)
     }
 
-    /// The median nearest distance of up to 512 references (spread evenly) among the
+    /// The median nearest distance of up to 128 references (spread evenly) among the
     /// references of other groups.
     fn typical_distance(
         &self,
@@ -733,7 +733,7 @@ impl<B: Backend> FrameFit<B> {
         references: &[u32],
         group_of: &impl Fn(usize) -> u32,
     ) -> Result<f32, EngineError> {
-        const SAMPLE: usize = 512;
+        const SAMPLE: usize = 128;
         let step = references.len().div_ceil(SAMPLE).max(1);
         let rows: Vec<usize> = references
             .iter()

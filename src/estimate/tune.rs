@@ -35,7 +35,7 @@ pub struct TuneOptions {
 impl Default for TuneOptions {
     fn default() -> Self {
         TuneOptions {
-            units: 64,
+            units: 32,
             unit_s: 10.0,
             min_takes: 6,
             block_s: 8.0,
