@@ -23,3 +23,9 @@ if [ "${FMGPU_SKIP_GPU_TESTS:-0}" != "1" ] && ! have_lavapipe; then
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libvulkan1 mesa-vulkan-drivers >/dev/null
 fi
+# The synthesis tests also read fmgpu's output with an independent BVH reader (bvhio) when
+# Python has it; installing it is best effort (the tests say when they skip that check).
+if command -v python3 >/dev/null && ! python3 -c "import bvhio" 2>/dev/null; then
+  python3 -m pip install --quiet bvhio >/dev/null 2>&1 \
+    || echo "fmgpu: could not pip install bvhio; the independent-reader check will be skipped" >&2
+fi

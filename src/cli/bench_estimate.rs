@@ -63,7 +63,7 @@ pub struct EstimateBenchArgs {
     #[arg(long)]
     load_segments: Option<usize>,
     /// Methods to time, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "mousas,flat,joerg2012", value_parser = parse_method)]
+    #[arg(long, value_delimiter = ',', default_value = "mousas,flat,joerg2012", value_parser = super::common::parse_method)]
     methods: Vec<Method>,
     /// Hands to index and estimate.
     #[arg(long, value_enum, default_value = "both")]
@@ -84,11 +84,6 @@ pub struct EstimateBenchArgs {
     /// Smaller sizes (5,000 segments, 24 queries, 1 pass, 8,000-segment load test).
     #[arg(long)]
     quick: bool,
-}
-
-fn parse_method(s: &str) -> Result<Method, String> {
-    Method::parse(s)
-        .ok_or_else(|| format!("unknown method {s:?}: mousas, flat, joerg2012 or frames"))
 }
 
 /// The sizes in force after --quick and explicit flags.

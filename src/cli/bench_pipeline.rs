@@ -7,7 +7,7 @@ use clap::Args;
 use fmgpu::backend::AnyBackend;
 use fmgpu::dataset::{generate_take, take_list, DatasetConfig};
 use fmgpu::engine::Backend;
-use fmgpu::estimate::pipeline::{EstimateOptions, Estimator};
+use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
 use fmgpu::library::build::{index_files, IndexOptions, LabelSource};
 use fmgpu::library::Library;
 use fmgpu::mocap::{find_hands, parse_bvh, write_bvh, Bvh, HandSide, WriteOptions};
@@ -44,6 +44,11 @@ pub struct PipelineBenchArgs {
     /// Folder for the generated archive (default: the system's temporary folder).
     #[arg(long)]
     pub dir: Option<PathBuf>,
+    /// Estimation method measured: frames (the default; its finger motion comes out of
+    /// retrieval, so there is no separate synthesis stage) or mousas, flat, joerg2012 (their
+    /// retrievals assembled with transitions in the synthesis stage).
+    #[arg(long, default_value = "frames", value_parser = super::common::parse_method)]
+    pub method: Method,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -259,7 +264,10 @@ fn run_backend(
         backend,
         &library,
         HandSide::Right,
-        EstimateOptions::default(),
+        EstimateOptions {
+            method: args.method,
+            ..EstimateOptions::default()
+        },
     )?;
     let fit = t.elapsed().as_secs_f64();
     let refs: Vec<&HandTake> = query_takes.iter().collect();
@@ -317,9 +325,19 @@ fn run_backend(
             stage("estimator fit", fit, library.len() as f64, "segments"),
             stage("retrieval", retrieve, segments as f64, "segments"),
             stage("retrieval: frames", retrieve, query_frames as f64, "frames"),
-            stage("synthesis (fingers)", synth, synth_frames as f64, "frames"),
-            stage("synthesis: takes", synth, query_takes.len() as f64, "files"),
-        ],
+        ]
+        .into_iter()
+        // The per-frame method's fingers come out of retrieval: nothing left to assemble.
+        .chain(
+            (args.method != Method::Frames)
+                .then_some([
+                    stage("synthesis (fingers)", synth, synth_frames as f64, "frames"),
+                    stage("synthesis: takes", synth, query_takes.len() as f64, "files"),
+                ])
+                .into_iter()
+                .flatten(),
+        )
+        .collect(),
     })
 }
 

@@ -348,6 +348,12 @@ pub struct MethodArgs {
     pub frames_stride: usize,
 }
 
+/// `--method`'s parser (estimate, synth, the benchmarks).
+pub fn parse_method(s: &str) -> Result<Method, String> {
+    Method::parse(s)
+        .ok_or_else(|| format!("unknown method {s:?}: frames, mousas, flat or joerg2012"))
+}
+
 fn parse_frame_tune(s: &str) -> Result<FrameTune, String> {
     match s {
         "stored" => Ok(FrameTune::Stored),

@@ -28,7 +28,7 @@ pub struct EstimateArgs {
     /// frames (per-frame nearest library frames over wrist-motion windows, tuned on the
     /// library: the default), mousas (the paper), flat (retrieval over the whole library),
     /// joerg2012 (baseline).
-    #[arg(long, default_value = "frames", value_parser = parse_method)]
+    #[arg(long, default_value = "frames", value_parser = super::common::parse_method)]
     method: Method,
     #[command(flatten)]
     method_args: MethodArgs,
@@ -40,10 +40,6 @@ pub struct EstimateArgs {
     json: bool,
 }
 
-fn parse_method(s: &str) -> Result<Method, String> {
-    Method::parse(s)
-        .ok_or_else(|| format!("unknown method {s:?}: mousas, flat, joerg2012 or frames"))
-}
 /// One segment of `--json` (README, "estimate --json").
 #[derive(Serialize)]
 struct SegmentOut {

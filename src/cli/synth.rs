@@ -56,7 +56,7 @@ pub struct SynthCliArgs {
     /// frames (per-frame nearest library frames over wrist-motion windows, tuned on the
     /// library: the default), mousas (the paper), flat (retrieval over the whole library),
     /// joerg2012 (baseline).
-    #[arg(long, default_value = "frames", value_parser = parse_method)]
+    #[arg(long, default_value = "frames", value_parser = super::common::parse_method)]
     method: Method,
     #[command(flatten)]
     method_args: MethodArgs,
@@ -75,11 +75,6 @@ pub struct SynthCliArgs {
     truth: Option<PathBuf>,
     #[command(flatten)]
     skips: SkipArgs,
-}
-
-fn parse_method(s: &str) -> Result<Method, String> {
-    Method::parse(s)
-        .ok_or_else(|| format!("unknown method {s:?}: mousas, flat, joerg2012 or frames"))
 }
 
 /// One library segment as the report names it.
