@@ -88,7 +88,7 @@ fn a_folds_tuning_is_the_tuning_of_a_library_without_its_held_out_file() {
     let untuned = fold
         .trials
         .iter()
-        .find(|t| t.window == base.window && t.k == base.k && t.smoothing_s == base.smoothing_s)
+        .find(|t| t.tries(&base))
         .expect("the untuned setting is a trial");
     if let Some(best) = fold
         .trials

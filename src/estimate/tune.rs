@@ -2,7 +2,7 @@
 //! setting (window, channel weights, k, smoothing) estimates held-out units of the library
 //! (whole takes, or blocks of a take when the library has few takes) from the rest, and the
 //! most accurate setting whose fingers stay lively (speed ratio in range) is chosen.
-use super::frames::{average_pose, FrameFit, FrameOptions, FrameRestrict, WindowOptions};
+use super::frames::{FrameFit, FrameOptions, FrameRestrict, WindowOptions};
 use super::pipeline::{EstimateError, HandIndex};
 use super::stats::{finger_error, turning};
 use crate::engine::Backend;
@@ -90,11 +90,16 @@ impl FrameTuning {
 
     /// The chosen setting's own trial.
     pub fn chosen_trial(&self) -> Option<&Trial> {
-        self.trials.iter().find(|t| {
-            t.window == self.chosen.window
-                && t.k == self.chosen.k
-                && t.smoothing_s == self.chosen.smoothing_s
-        })
+        self.trials.iter().find(|t| t.tries(&self.chosen))
+    }
+}
+
+impl Trial {
+    /// Whether this trial is `options`' tunable settings (window, k, smoothing).
+    pub fn tries(&self, options: &FrameOptions) -> bool {
+        self.window == options.window
+            && self.k == options.k
+            && self.smoothing_s == options.smoothing_s
     }
 }
 
@@ -183,20 +188,12 @@ pub fn tune_frames<B: Backend>(
     }
     tuning.units = chosen_units.len();
     tuning.frames = scored.len();
-    // The static baseline: the kept frames' mean pose.
-    let mut mean = vec![Quat::IDENTITY; joints];
-    average_pose(
-        (0..first.rows())
-            .filter(|&r| kept[r])
-            .map(|r| (first.pose(r), 1.0)),
-        joints,
-        &mut mean,
-    );
-    let (sum, n) = scored
+    // The truth of every span, and how much it turns, the same for every trial.
+    let truths: Vec<Vec<Quat>> = spans
         .iter()
-        .map(|&r| finger_error(&mean, first.pose(r)))
-        .fold((0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    tuning.mean_pose_deg = (sum / n.max(1) as f64) as f32;
+        .map(|(_, rows)| rows.iter().flat_map(|&r| first.pose(r)).copied().collect())
+        .collect();
+    let true_turning: f64 = truths.iter().map(|t| turning(t, joints)).sum();
 
     let k_max = *CANDIDATE_K.iter().max().unwrap_or(&16);
     let exclude: Vec<u32> = spans
@@ -214,30 +211,36 @@ pub fn tune_frames<B: Backend>(
         let fit = FrameFit::new(backend, index.library(), frames, fit_options, &keeps, |r| {
             unit_of_row[r]
         })?;
+        if tuning.trials.is_empty() {
+            // The static baseline: the kept frames' mean pose (every fit's is the same).
+            let (sum, n) = truths
+                .iter()
+                .flat_map(|t| t.chunks(joints))
+                .map(|pose| finger_error(&fit.mean_pose, pose))
+                .fold((0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+            tuning.mean_pose_deg = (sum / n.max(1) as f64) as f32;
+        }
         let found = fit.neighbours_of_rows(backend, &scored, &exclude, k_max)?;
         for k in CANDIDATE_K {
             for smoothing_s in CANDIDATE_SMOOTHING_S {
-                let (mut sum, mut n, mut speed) = (0.0f64, 0usize, (0.0f64, 0.0f64));
+                let (mut sum, mut n, mut turned) = (0.0f64, 0usize, 0.0f64);
                 let mut at = 0;
-                for (_, rows) in &spans {
+                for ((_, rows), truth) in spans.iter().zip(&truths) {
                     let part = found.slice(at, rows.len());
                     at += rows.len();
                     let predicted = fit.poses(&part, k, smoothing_s);
-                    let truth: Vec<Quat> =
-                        rows.iter().flat_map(|&r| first.pose(r)).copied().collect();
-                    let (s, c) = finger_error(&predicted, &truth);
+                    let (s, c) = finger_error(&predicted, truth);
                     sum += s;
                     n += c;
-                    speed.0 += turning(&predicted, joints);
-                    speed.1 += turning(&truth, joints);
+                    turned += turning(&predicted, joints);
                 }
                 tuning.trials.push(Trial {
                     window,
                     k,
                     smoothing_s,
                     error_deg: (sum / n.max(1) as f64) as f32,
-                    speed_ratio: if speed.1 > 0.0 {
-                        (speed.0 / speed.1) as f32
+                    speed_ratio: if true_turning > 0.0 {
+                        (turned / true_turning) as f32
                     } else {
                         0.0
                     },
@@ -245,11 +248,7 @@ pub fn tune_frames<B: Backend>(
             }
         }
     }
-    let untuned = tuning
-        .trials
-        .iter()
-        .find(|t| t.window == base.window && t.k == base.k && t.smoothing_s == base.smoothing_s)
-        .copied();
+    let untuned = tuning.trials.iter().find(|t| t.tries(&base)).copied();
     if let Some(best) = choose(&tuning.trials, untuned, options) {
         tuning.chosen = FrameOptions {
             window: best.window,
