@@ -282,6 +282,173 @@ impl BatchSummary {
     }
 }
 
+/// Which inputs of a batch already have their output, so that an interrupted run can
+/// continue without redoing them (`--resume`). A JSON-lines file beside the outputs: the
+/// run's fingerprint first (a resumed run must be the same run), then one line per finished
+/// input, appended only after its output was committed, so a line is never ahead of its
+/// file. A line cut short by a kill is ignored.
+#[derive(Debug)]
+pub struct DoneJournal {
+    path: PathBuf,
+    file: std::fs::File,
+    done: HashMap<PathBuf, DoneEntry>,
+}
+
+/// One finished input: what it was when it was done, where its output went, and the
+/// record the job keeps of it (a report entry, say).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DoneEntry {
+    pub input: PathBuf,
+    /// The input's length and modification time (nanoseconds since the epoch): an input
+    /// changed since is done again.
+    pub stamp: (u64, u128),
+    pub output: PathBuf,
+    pub record: serde_json::Value,
+}
+
+/// How [`DoneJournal::open`] found the output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum JournalStart {
+    /// No earlier run's journal.
+    Fresh,
+    /// An earlier unfinished run's journal was there and removed (no `resume`).
+    Replaced,
+    /// An earlier run of the same fingerprint continues, with this many inputs done.
+    Resumed(usize),
+}
+
+/// Errors of [`DoneJournal`].
+#[derive(Debug, thiserror::Error)]
+pub enum JournalError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(
+        "--resume: the interrupted run recorded in {0} was started with other inputs, library or \
+         settings; run without --resume to start over"
+    )]
+    OtherRun(PathBuf),
+}
+
+/// An input's length and modification time, if it can be read.
+pub fn file_stamp(path: &Path) -> Option<(u64, u128)> {
+    let meta = std::fs::metadata(path).ok()?;
+    let mtime = meta.modified().ok()?;
+    let ns = mtime.duration_since(std::time::UNIX_EPOCH).ok()?.as_nanos();
+    Some((meta.len(), ns))
+}
+
+#[derive(Serialize, Deserialize)]
+struct JournalHead {
+    fingerprint: String,
+}
+
+impl DoneJournal {
+    /// Opens the journal at `path` for a run identified by `fingerprint`. With `resume`, an
+    /// earlier journal of the same fingerprint is continued (one of another is refused and
+    /// left alone); without it, an earlier journal is removed and a new one started.
+    pub fn open(
+        path: &Path,
+        fingerprint: &str,
+        resume: bool,
+    ) -> Result<(DoneJournal, JournalStart), JournalError> {
+        use std::io::{BufRead, Write};
+        let io = |source| JournalError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let mut done = HashMap::new();
+        let mut start = JournalStart::Fresh;
+        if path.exists() {
+            if resume {
+                let text = std::io::BufReader::new(std::fs::File::open(path).map_err(io)?);
+                let mut lines = text.lines();
+                let head: Option<JournalHead> = lines
+                    .next()
+                    .transpose()
+                    .map_err(io)?
+                    .and_then(|l| serde_json::from_str(&l).ok());
+                if head.is_none_or(|h| h.fingerprint != fingerprint) {
+                    return Err(JournalError::OtherRun(path.to_path_buf()));
+                }
+                for line in lines {
+                    let Ok(entry) = serde_json::from_str::<DoneEntry>(&line.map_err(io)?) else {
+                        continue;
+                    };
+                    done.insert(entry.input.clone(), entry);
+                }
+                start = JournalStart::Resumed(done.len());
+            } else {
+                std::fs::remove_file(path).map_err(io)?;
+                start = JournalStart::Replaced;
+            }
+        }
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(io)?;
+        if !matches!(start, JournalStart::Resumed(_)) {
+            let head = JournalHead {
+                fingerprint: fingerprint.to_string(),
+            };
+            let line = serde_json::to_string(&head).expect("a string serialises");
+            writeln!(file, "{line}").map_err(io)?;
+            file.sync_data().map_err(io)?;
+        }
+        let journal = DoneJournal {
+            path: path.to_path_buf(),
+            file,
+            done,
+        };
+        Ok((journal, start))
+    }
+
+    /// The record of `input` when an earlier run finished it into `output`, the input is
+    /// unchanged since, and the output is still there.
+    pub fn done(&self, input: &Path, output: &Path) -> Option<&serde_json::Value> {
+        let entry = self.done.get(input)?;
+        let same =
+            entry.output == output && output.is_file() && file_stamp(input) == Some(entry.stamp);
+        same.then_some(&entry.record)
+    }
+
+    /// Records that `input`'s output `output` is committed.
+    pub fn record(
+        &mut self,
+        input: &Path,
+        output: &Path,
+        record: serde_json::Value,
+    ) -> Result<(), JournalError> {
+        use std::io::Write;
+        let entry = DoneEntry {
+            input: input.to_path_buf(),
+            stamp: file_stamp(input).unwrap_or((0, 0)),
+            output: output.to_path_buf(),
+            record,
+        };
+        let line = serde_json::to_string(&entry).expect("JSON values serialise");
+        let io = |source| JournalError::Io {
+            path: self.path.clone(),
+            source,
+        };
+        writeln!(self.file, "{line}").map_err(io)?;
+        self.file.sync_data().map_err(io)?;
+        self.done.insert(entry.input.clone(), entry);
+        Ok(())
+    }
+
+    /// The run is over: the journal is no longer needed.
+    pub fn finish(self) -> Result<(), JournalError> {
+        std::fs::remove_file(&self.path).map_err(|source| JournalError::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -328,5 +495,43 @@ mod tests {
         let v: serde_json::Value = serde_json::from_str(&s.to_json()).unwrap();
         assert_eq!(v["used"], 3);
         assert_eq!(v["skipped"][1]["reason"], "no-hands");
+    }
+
+    #[test]
+    fn a_journal_resumes_only_its_own_run_and_only_unchanged_inputs() {
+        let dir = std::env::temp_dir().join(format!("fmgpu-journal-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (input, output, path) = (dir.join("in.bvh"), dir.join("out.bvh"), dir.join("j"));
+        std::fs::write(&input, "x").unwrap();
+        std::fs::write(&output, "y").unwrap();
+        let (mut j, start) = DoneJournal::open(&path, "run A", false).unwrap();
+        assert_eq!(start, JournalStart::Fresh);
+        assert!(j.done(&input, &output).is_none());
+        j.record(&input, &output, serde_json::json!({"n": 1}))
+            .unwrap();
+        drop(j);
+        // A line cut short by a kill is ignored.
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .and_then(|mut f| std::io::Write::write_all(&mut f, b"{\"input\":"))
+            .unwrap();
+        assert!(matches!(
+            DoneJournal::open(&path, "run B", true),
+            Err(JournalError::OtherRun(_))
+        ));
+        let (j, start) = DoneJournal::open(&path, "run A", true).unwrap();
+        assert_eq!(start, JournalStart::Resumed(1));
+        assert_eq!(j.done(&input, &output), Some(&serde_json::json!({"n": 1})));
+        assert!(j.done(&input, &dir.join("elsewhere.bvh")).is_none());
+        // An input changed since is done again; so is one whose output went missing.
+        std::fs::write(&input, "xx").unwrap();
+        assert!(j.done(&input, &output).is_none());
+        drop(j);
+        let (j, start) = DoneJournal::open(&path, "run A", false).unwrap();
+        assert_eq!(start, JournalStart::Replaced);
+        j.finish().unwrap();
+        assert!(!path.exists());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -735,3 +735,120 @@ fn an_interrupted_index_resumes_to_the_library_of_an_uninterrupted_run() {
     assert_eq!(leftovers(&dir).len(), 2);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Every file below `dir` (relative path → bytes), journals and temporaries included.
+fn tree(dir: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().to_path_buf();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[cfg(unix)]
+#[test]
+fn an_interrupted_synth_resumes_to_the_outputs_of_an_uninterrupted_run() {
+    let dir = temp_dir("synth-resume");
+    let lib = dir.join("lib.fmlib");
+    let labels = s(&mini("labels.csv"));
+    let o = fmgpu(&[
+        "index",
+        &s(&mini("gestures")),
+        "--labels",
+        &labels,
+        "-o",
+        &s(&lib),
+        "-q",
+    ]);
+    assert_eq!(code(&o), Some(0), "{}", text(&o));
+    let synth = |out: &Path, extra: &[&str]| {
+        let report = out.with_extension("json");
+        let mut args = vec![
+            "synth".to_string(),
+            s(&mini("gestures")),
+            "--library".into(),
+            s(&lib),
+            "-o".into(),
+            s(out),
+            "--report".into(),
+            s(&report),
+        ];
+        args.extend(extra.iter().map(|a| a.to_string()));
+        args
+    };
+    let run = |args: &[String]| {
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        fmgpu(&refs)
+    };
+    let whole = dir.join("whole");
+    let o = run(&synth(&whole, &[]));
+    assert_eq!(code(&o), Some(0), "{}", text(&o));
+    let want = tree(&whole);
+    assert_eq!(want.len(), 64, "{:?}", want.keys().collect::<Vec<_>>());
+    let want_report = std::fs::read_to_string(whole.with_extension("json"))
+        .unwrap()
+        .replace(&s(&whole), "OUT");
+
+    // Killed once the journal records a first batch of finished outputs.
+    let kill_midway = |out: &Path| {
+        let args = synth(out, &[]);
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        let mut child = fmgpu_cmd(&refs)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let journal = out.join(".fmgpu-synth.journal");
+        let t0 = Instant::now();
+        while std::fs::read_to_string(&journal).map_or(0, |t| t.lines().count()) < 2 {
+            if child.try_wait().unwrap().is_some() || t0.elapsed() > Duration::from_secs(300) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        // SAFETY: signals a child this test started.
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGKILL) };
+        use std::os::unix::process::ExitStatusExt;
+        let status = child.wait().unwrap();
+        assert_eq!(status.signal(), Some(libc::SIGKILL), "not stopped mid-run");
+        let done = tree(out).len();
+        assert!(done > 1 && done < 65, "{done} files after the kill");
+    };
+    let part = dir.join("part");
+    kill_midway(&part);
+    let o = run(&synth(&part, &["--resume"]));
+    assert_eq!(code(&o), Some(0), "{}", text(&o));
+    assert!(text(&o).contains("were done already"), "{}", text(&o));
+    assert!(tree(&part) == want, "resumed outputs differ");
+    let report = std::fs::read_to_string(part.with_extension("json"))
+        .unwrap()
+        .replace(&s(&part), "OUT");
+    assert_eq!(report, want_report, "resumed report differs");
+
+    // Resuming with other settings is refused and keeps the journal; without --resume
+    // the next run starts over and says so.
+    let other = dir.join("other");
+    kill_midway(&other);
+    let o = run(&synth(&other, &["--resume", "--transitions", "global"]));
+    assert_eq!(code(&o), Some(1), "{}", text(&o));
+    assert!(
+        text(&o).contains("other inputs, library or settings"),
+        "{}",
+        text(&o)
+    );
+    assert!(other.join(".fmgpu-synth.journal").exists());
+    let o = run(&synth(&other, &[]));
+    assert_eq!(code(&o), Some(0), "{}", text(&o));
+    assert!(text(&o).contains("removed the journal"), "{}", text(&o));
+    assert!(tree(&other) == want, "restarted outputs differ");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

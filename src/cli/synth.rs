@@ -36,9 +36,10 @@ use std::path::{Path, PathBuf};
     after_help = "Examples:\n  fmgpu synth body.bvh --library gestures.fmlib -o body_fingers.bvh\n  \
         fmgpu synth takes/ --library gestures.fmlib -o out/ --report out/report.json\n  \
         fmgpu synth body.bvh --library gestures.fmlib -o out.bvh --truth original.bvh --transitions global\n  \
-        fmgpu synth take.bvh --library lib.fmlib -o out.bvh --hand right --method flat --blend 3\n\n\
+        fmgpu synth take.bvh --library lib.fmlib -o out.bvh --hand right --method flat --blend 3\n  \
+        fmgpu synth archive/ --library lib.fmlib -o out/ --resume   (after an interruption)\n\n\
         Exit status: 0 done; 3 outputs were written but inputs were skipped (see --allow-skips);\n\
-        1 nothing could be done."
+        1 nothing could be done; 130/143 interrupted (finished outputs are kept for --resume)."
 )]
 pub struct SynthCliArgs {
     /// BVH files or folders (searched recursively for *.bvh): the body motion to give
@@ -73,6 +74,10 @@ pub struct SynthCliArgs {
     /// fingers against; an input that has finger motion of its own is scored against it.
     #[arg(long, value_name = "FILE.bvh")]
     truth: Option<PathBuf>,
+    /// Continue an interrupted run of the same command: inputs whose output it finished
+    /// (its journal beside the outputs says so, and the input is unchanged) are not redone.
+    #[arg(long)]
+    resume: bool,
     #[command(flatten)]
     skips: SkipArgs,
 }
@@ -181,6 +186,30 @@ fn jobs(args: &SynthCliArgs) -> anyhow::Result<(Vec<Job>, Vec<Skip>)> {
     Ok((jobs, found.skipped))
 }
 
+/// The journal of finished outputs: inside the output folder, or beside a single output.
+fn open_journal(
+    args: &SynthCliArgs,
+    jobs: &[Job],
+    fingerprint: &str,
+) -> anyhow::Result<fmgpu::batch::DoneJournal> {
+    use fmgpu::batch::{DoneJournal, JournalStart};
+    let path = if jobs.len() == 1 && jobs[0].output == args.output {
+        fmgpu::fsutil::sibling(&args.output, "fmgpu-synth.journal")?
+    } else {
+        std::fs::create_dir_all(&args.output)
+            .with_context(|| format!("creating {}", args.output.display()))?;
+        args.output.join(".fmgpu-synth.journal")
+    };
+    let (journal, start) = DoneJournal::open(&path, fingerprint, args.resume)?;
+    if start == JournalStart::Replaced {
+        eprintln!(
+            "note: removed the journal of an earlier, unfinished run ({}); --resume continues one",
+            path.display()
+        );
+    }
+    Ok(journal)
+}
+
 fn same_file(a: &Path, b: &Path) -> bool {
     match (a.canonicalize(), b.canonicalize()) {
         (Ok(x), Ok(y)) => x == y,
@@ -229,8 +258,28 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
         .map(|e| library_mean_pose(&library, e.side()))
         .collect::<anyhow::Result<_>>()?;
 
+    // What identifies this run, so that --resume only continues the same one.
+    let fingerprint = format!(
+        "{:?}",
+        (
+            args.library.canonicalize().ok(),
+            fmgpu::batch::file_stamp(&args.library),
+            args.method,
+            options,
+            synth,
+            args.hand,
+            &args.hand_map,
+            globals.read,
+            &args.truth,
+        )
+    );
+    let mut journal = open_journal(args, &jobs, &fingerprint)?;
     let bar = progress_bar(jobs.len(), "synthesising");
-    let mut reports = Vec::new();
+    // Every finished input's report (those of an earlier run too), in input order; the
+    // ones done now are also printed.
+    let mut reports: Vec<serde_json::Value> = Vec::new();
+    let mut done_now = Vec::new();
+    let mut resumed = 0;
     let mut summary = BatchSummary {
         used: 0,
         skipped: not_searched,
@@ -239,6 +288,12 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
     for chunk in (0..jobs.len()).collect::<Vec<_>>().chunks(16) {
         let mut inputs = Vec::new();
         for &j in chunk {
+            if let Some(record) = journal.done(&jobs[j].input, &jobs[j].output) {
+                reports.push(record.clone());
+                resumed += 1;
+                bar.inc(1);
+                continue;
+            }
             match read_take(&jobs[j].input, &globals.read, args, &library, &estimators) {
                 Ok((bvh, hands, takes)) => inputs.push(Input {
                     job: j,
@@ -264,7 +319,12 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
                 input,
                 &per_hand,
             ) {
-                Ok(r) => reports.push(r),
+                Ok(r) => {
+                    let record = serde_json::to_value(&r)?;
+                    journal.record(&job.input, &job.output, record.clone())?;
+                    reports.push(record);
+                    done_now.push(r);
+                }
                 Err(e) => summary.skipped.push(Skip {
                     path: job.input.clone(),
                     reason: SkipReason::OutputFailed,
@@ -274,8 +334,15 @@ pub fn run(globals: &Globals, args: &SynthCliArgs) -> anyhow::Result<()> {
         }
     }
     bar.finish_and_clear();
-    for r in &reports {
+    journal.finish()?;
+    for r in &done_now {
         print_summary(r);
+    }
+    if resumed > 0 {
+        println!(
+            "resumed: {resumed} of {} files were done already",
+            jobs.len()
+        );
     }
     if let Some(path) = &args.report {
         let json = if reports.len() == 1 && jobs.len() == 1 {
