@@ -339,8 +339,9 @@ pub struct MethodArgs {
     #[arg(long, default_value = "none", value_parser = parse_restrict)]
     pub frames_restrict: FrameRestrict,
     /// Per-frame method: a frame whose nearest library frame is NEAR times the typical
-    /// held-out distance or closer keeps its neighbours' pose; from there to FAR times it is
-    /// drawn to the library's mean pose (a gesture the library lacks). `0,0`: off.
+    /// held-out distance of that frame's class (passive, or its gesture type) or closer
+    /// keeps its neighbours' pose; from there to FAR times it is drawn to the library's
+    /// mean pose (a gesture the library lacks). `0,0`: off [default: 1.5,3].
     #[arg(long, value_delimiter = ',', num_args = 1, value_name = "NEAR,FAR")]
     pub frames_confidence: Vec<f32>,
     /// Per-frame method: every n-th library frame is a reference.

@@ -260,6 +260,15 @@ pub fn smooth_rotations(rotations: &[Quat], joints: usize, sigma_frames: f32) ->
     out
 }
 
+/// The median of `values` (reordered); 0 when empty.
+fn median(values: &mut [f32]) -> f32 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    values.sort_by(f32::total_cmp);
+    values[values.len() / 2]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -445,13 +454,15 @@ pub struct Confidence {
 }
 
 impl Default for Confidence {
-    /// Measured on the hard generated set with its gesture types held out (`--cv label`)
-    /// and on the real development takes: 2,4 lifts the former (G −29 % → −20 %) and costs
-    /// nothing on the others; nearer thresholds freeze the hands (see README).
+    /// Measured against the class-wise distance scales of [`FrameFit`]: on the hard
+    /// generated set with its gesture types held out (`--cv label`) 1.5,3 keeps G at −21.7 %
+    /// (−28.8 % at 2,4, −44.8 % off) and costs nothing with files held out; nearer
+    /// thresholds lift the former further only by costing the latter (1,2.5: −13.6 % but
+    /// 49.0 % instead of 50.8 % leave-one-file-out, see README).
     fn default() -> Self {
         Confidence {
-            near: 2.0,
-            far: 4.0,
+            near: 1.5,
+            far: 3.0,
         }
     }
 }
@@ -646,7 +657,18 @@ pub struct FrameFit<B: Backend> {
     /// references of other groups: the unit of [`Confidence`]; 0 when there is no other
     /// group.
     pub distance_scale: f32,
+    /// The same per class of frame (passive, or active of a gesture type), where the class
+    /// has enough references to tell: a frame is judged against the density of the class
+    /// its nearest neighbour belongs to, since idle frames lie much closer together than
+    /// gesture strokes (one scale for all made confident strokes look like outliers).
+    class_scales: std::collections::BTreeMap<FrameClass, f32>,
+    /// Each library segment's class.
+    segment_class: Vec<FrameClass>,
 }
+
+/// What [`FrameFit`]'s per-class distance scales are kept by: passive frames, active ones
+/// of a gesture type, and active unlabelled ones (`All`).
+type FrameClass = FrameSet;
 
 /// A reference set of the per-frame method.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -718,40 +740,89 @@ impl<B: Backend> FrameFit<B> {
             sets,
             mean_pose,
             distance_scale: 0.0,
+            class_scales: Default::default(),
+            segment_class: library
+                .segments
+                .iter()
+                .map(|s| match (s.phase, s.label) {
+                    (Phase::Passive, _) => FrameSet::Passive,
+                    (Phase::Active, Some(l)) => FrameSet::Type(l),
+                    (Phase::Active, None) => FrameSet::All,
+                })
+                .collect(),
         };
         if options.confidence.is_on() {
-            fit.distance_scale = fit.typical_distance(backend, &references, &group_of)?;
+            fit.typical_distances(backend, &references, &group_of)?;
         }
         Ok(fit)
     }
 
-    /// The median nearest distance of up to 128 references (spread evenly) among the
-    /// references of other groups.
-    fn typical_distance(
-        &self,
+    /// The median nearest distance, among the references of other groups, of references
+    /// spread evenly over each class (at least 128 in all): overall, and per class with
+    /// at least `MIN_CLASS` of them.
+    fn typical_distances(
+        &mut self,
         backend: &B,
         references: &[u32],
         group_of: &impl Fn(usize) -> u32,
-    ) -> Result<f32, EngineError> {
+    ) -> Result<(), EngineError> {
         const SAMPLE: usize = 128;
-        let step = references.len().div_ceil(SAMPLE).max(1);
-        let rows: Vec<usize> = references
-            .iter()
-            .step_by(step)
-            .map(|&r| r as usize)
-            .collect();
+        const PER_CLASS: usize = 32;
+        const MIN_CLASS: usize = 8;
+        let mut by_class: std::collections::BTreeMap<FrameClass, Vec<usize>> = Default::default();
+        for &r in references {
+            by_class
+                .entry(self.class_of_row(r as usize))
+                .or_default()
+                .push(r as usize);
+        }
+        let per_class = PER_CLASS.max(SAMPLE.div_ceil(by_class.len().max(1)));
+        let mut rows = Vec::new();
+        let mut classes = Vec::new();
+        for (&class, members) in &by_class {
+            let step = members.len().div_ceil(per_class).max(1);
+            for &r in members.iter().step_by(step) {
+                rows.push(r);
+                classes.push(class);
+            }
+        }
         let groups: Vec<u32> = rows.iter().map(|&r| group_of(r)).collect();
         let found = self.neighbours_of_rows(backend, &rows, &groups, 1)?;
-        let mut d: Vec<f32> = found
-            .found
-            .iter()
-            .filter_map(|row| row.first().map(|&(_, sq)| sq.max(0.0).sqrt()))
-            .collect();
-        if d.is_empty() {
-            return Ok(0.0);
+        let mut all = Vec::new();
+        let mut per: std::collections::BTreeMap<FrameClass, Vec<f32>> = Default::default();
+        for (row, class) in found.found.iter().zip(classes) {
+            if let Some(&(_, sq)) = row.first() {
+                let d = sq.max(0.0).sqrt();
+                all.push(d);
+                per.entry(class).or_default().push(d);
+            }
         }
-        d.sort_by(f32::total_cmp);
-        Ok(d[d.len() / 2])
+        self.distance_scale = median(&mut all);
+        self.class_scales = per
+            .into_iter()
+            .filter(|(_, d)| d.len() >= MIN_CLASS)
+            .map(|(c, mut d)| (c, median(&mut d)))
+            .filter(|&(_, m)| m > 0.0)
+            .collect();
+        Ok(())
+    }
+
+    fn class_of_row(&self, row: usize) -> FrameClass {
+        self.segment_class[self.frames.segment[row] as usize]
+    }
+
+    /// The confidence of a frame whose nearest reference is `row` at squared distance
+    /// `squared` (1 when the fallback is off or the fit has no scale).
+    fn confidence_of(&self, row: u32, squared: f32) -> f32 {
+        if !self.options.confidence.is_on() || self.distance_scale <= 0.0 {
+            return 1.0;
+        }
+        let scale = self
+            .class_scales
+            .get(&self.class_of_row(row as usize))
+            .copied()
+            .unwrap_or(self.distance_scale);
+        self.options.confidence.of(squared.max(0.0).sqrt() / scale)
     }
 
     /// The set a frame searches: its class's when the fit has one for it, else all.
@@ -877,10 +948,10 @@ impl<B: Backend> FrameFit<B> {
                 joints,
                 pose,
             );
-            if let (true, Some(&(_, nearest))) =
+            if let (true, Some(&(nearest, squared))) =
                 (confidence.is_on() && self.distance_scale > 0.0, row.first())
             {
-                let c = confidence.of(nearest.max(0.0).sqrt() / self.distance_scale);
+                let c = self.confidence_of(nearest, squared);
                 for (q, &m) in pose.iter_mut().zip(&self.mean_pose) {
                     *q = slerp(m, *q, c);
                 }
@@ -892,17 +963,10 @@ impl<B: Backend> FrameFit<B> {
     /// Per frame, the confidence of its nearest neighbour's distance (1 for every frame
     /// when [`FrameOptions::confidence`] is off or the fit has no distance scale).
     pub fn confidences(&self, neighbours: &FrameNeighbours) -> Vec<f32> {
-        let on = self.options.confidence.is_on() && self.distance_scale > 0.0;
         neighbours
             .found
             .iter()
-            .map(|row| match (on, row.first()) {
-                (true, Some(&(_, nearest))) => self
-                    .options
-                    .confidence
-                    .of(nearest.max(0.0).sqrt() / self.distance_scale),
-                _ => 1.0,
-            })
+            .map(|row| row.first().map_or(1.0, |&(r, d)| self.confidence_of(r, d)))
             .collect()
     }
 
