@@ -10,7 +10,10 @@ use fmgpu::dataset::labels::Manifest;
 use fmgpu::engine::Backend;
 use fmgpu::estimate::model::PhaseChoice;
 use fmgpu::eval::cross_set::{cross_set, CrossSetRow, TestTake};
-use fmgpu::eval::{cross_validate_with_progress, CvMode, EvalOptions, EvalReport};
+use fmgpu::eval::report::html::summary;
+use fmgpu::eval::report::tables::tables;
+use fmgpu::eval::report::{report_json, write_report, ReportInput};
+use fmgpu::eval::{cross_validate_with_progress, CvMode, EvalOptions};
 use fmgpu::library::build::{analyse_file_with_warnings, build_library, BuildOptions};
 use std::path::{Path, PathBuf};
 
@@ -70,6 +73,19 @@ pub struct EvalArgs {
     /// The labels manifest (labels.json) with the ground-truth segments of the --test takes.
     #[arg(long, value_name = "labels.json")]
     truth: Option<PathBuf>,
+    /// Also write a report into this folder (created if missing): report.json (what
+    /// --json prints), report.md (the tables), the figures as PNG, and report.html (one
+    /// self-contained page: tables, figures and an animated before/after hand viewer).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// With --out: the take the time-line figure shows (a file name or the source path as
+    /// listed; default: the first take).
+    #[arg(long, value_name = "NAME", requires = "out")]
+    report_file: Option<String>,
+    /// With --out: held-out segments the hand viewer shows of each of the default method's
+    /// best, median and worst by finger error.
+    #[arg(long, value_name = "N", default_value_t = 2, requires = "out")]
+    viewer_segments: usize,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -113,10 +129,10 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
         sides: args.hand.sides(),
         oracle: !args.no_oracle,
         details: args.details,
+        record: args.out.is_some(),
         ..Default::default()
     };
     options.estimate = args.method_args.estimate_options(options.estimate.method)?;
-    let t0 = std::time::Instant::now();
     let bar = progress_bar(0, "cross-validating");
     let mut result =
         cross_validate_with_progress(&backend, &library, &options, &|what, done, total| {
@@ -125,33 +141,36 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
             bar.set_position(done as u64);
         })?;
     bar.finish_and_clear();
-    let seconds = t0.elapsed().as_secs_f64();
     if let Some(truth) = &args.truth {
         let rows = cross_set_report(&backend, &library, &args.test, truth, &options, &build)?;
         result.cross_set = Some(rows);
     }
+    if let Some(dir) = &args.out {
+        let command: Vec<String> = std::env::args().collect();
+        let input = ReportInput {
+            report: &result,
+            options: &options,
+            library: &library,
+            trace_file: args.report_file.as_deref(),
+            command: command.join(" "),
+            backend: backend.name().to_string(),
+            viewer_per_pick: args.viewer_segments,
+        };
+        let written = write_report(dir, &input)
+            .with_context(|| format!("writing the report into {}", dir.display()))?;
+        eprintln!(
+            "wrote {} files into {} (open report.html)",
+            written.len(),
+            dir.display()
+        );
+    }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&result)?);
+        println!("{}", report_json(&result)?);
         return Ok(());
     }
-    print_report(&result, &options, backend.name(), seconds);
-    if let Some(rows) = &result.cross_set {
-        let tests: Vec<String> = args.test.iter().map(|p| p.display().to_string()).collect();
-        println!(
-            "\n  other set ({}), estimated against the whole labelled set:",
-            tests.join(", ")
-        );
-        println!("    {:<9} {:>9} {:>9}", "phase by", "phase", "type");
-        for r in rows {
-            println!(
-                "    {:<9} {:>9} {:>9}   ({} segments, {} active in both)",
-                r.phase,
-                pct(Some(r.phase_agreement)),
-                pct(r.type_agreement),
-                r.segments,
-                r.active_both
-            );
-        }
+    println!("{}", summary(&result, &options, backend.name()));
+    for t in tables(&result, &options) {
+        print!("{}", t.text());
     }
     Ok(())
 }
@@ -198,138 +217,4 @@ fn cross_set_report<B: fmgpu::engine::Backend>(
         &options.estimate,
         &choices,
     )?)
-}
-
-fn pct(x: Option<f32>) -> String {
-    x.map_or("-".into(), |v| format!("{:.1} %", 100.0 * v))
-}
-
-fn print_report(r: &EvalReport, options: &EvalOptions, backend: &str, seconds: f64) {
-    println!(
-        "leave-one-{}-out cross-validation: {} segments from {} files, {} gesture types ({backend} backend, {seconds:.1} s)",
-        options.cv.name(),
-        r.segments,
-        r.files,
-        r.labels.len()
-    );
-    println!(
-        "\n  {:<18} {:>9} {:>9} {:>14} {:>11} {:>7}",
-        "method", "phase", "type", "finger error", "gap closed", "speed"
-    );
-    for m in &r.methods {
-        println!(
-            "  {:<18} {:>9} {:>9} {:>14} {:>11} {:>7}",
-            m.method,
-            pct(m.phase_accuracy),
-            pct(m.type_accuracy),
-            m.finger_error_deg
-                .map_or("-".into(), |e| format!("{e:.2}°")),
-            pct(m.gap_closed),
-            m.speed_ratio.map_or("-".into(), |v| format!("{v:.2}")),
-        );
-    }
-    println!(
-        "  (gap closed: (mean-pose − method)/(mean-pose − oracle); speed: estimated over true \
-         finger angular speed)"
-    );
-    if !r.phase_choices.is_empty() {
-        println!(
-            "\n  phase decision alone (eq1: or/and/sum; six features: printed/gaussian/pooled/knn):"
-        );
-        let line: Vec<String> = r
-            .phase_choices
-            .iter()
-            .map(|(name, acc)| format!("{name} {}", pct(Some(*acc))))
-            .collect();
-        println!("    {}", line.join(", "));
-    }
-    if !r.auto_phase_choices.is_empty() {
-        let choices: Vec<String> = r
-            .auto_phase_choices
-            .iter()
-            .map(|(s, n)| format!("{s} ×{n}"))
-            .collect();
-        println!("  auto phase chose: {}", choices.join(", "));
-    }
-    if r.confidence_calibration.iter().any(|b| b.frames > 0) {
-        println!(
-            "  {} finger error by per-frame confidence (held-out frames):",
-            r.default_method
-        );
-        for b in &r.confidence_calibration {
-            let range = if b.from == b.to {
-                format!("{:.2}", b.from)
-            } else {
-                format!("{:.2}–{:.2}", b.from, b.to)
-            };
-            println!(
-                "    {range:>9}: {:>7} frames, {}",
-                b.frames,
-                if b.frames > 0 {
-                    format!("{:.2}°", b.error_deg)
-                } else {
-                    "-".into()
-                }
-            );
-        }
-    }
-    if !r.frame_tuning_choices.is_empty() {
-        println!("  per-frame tuning chose (per fold, on its kept files only):");
-        for (choice, n) in &r.frame_tuning_choices {
-            println!("    {choice} ×{n}");
-        }
-    }
-    if !r.auto_choices.is_empty() {
-        let choices: Vec<String> = r
-            .auto_choices
-            .iter()
-            .map(|(s, n)| format!("{s} ×{n}"))
-            .collect();
-        println!("  auto scorer chose: {}", choices.join(", "));
-    }
-    if !r.transitions.is_empty() {
-        println!(
-            "\n  transitions of mousas/{} (mean Eq. 12 cost, rad²; local: each hand part at its own frame):",
-            options.estimate.model.scorer.name()
-        );
-        println!(
-            "    {:<18} {:>6} {:>10} {:>10} {:>8}",
-            "phases", "count", "global", "local", "change"
-        );
-        for c in &r.transitions {
-            println!(
-                "    {:<18} {:>6} {:>10.2e} {:>10.2e} {:>7.1}%",
-                c.phases,
-                c.count,
-                c.global_cost,
-                c.local_cost,
-                100.0 * (c.local_cost - c.global_cost) / c.global_cost.max(1e-12)
-            );
-        }
-    }
-    for (side, w) in &r.joerg_weights {
-        println!(
-            "  joerg2012 weights ({side}): position {:.2}, orientation {:.2}, velocity {:.2}, angular velocity {:.2}",
-            w.weights[0], w.weights[1], w.weights[2], w.weights[3]
-        );
-    }
-    if !r.labels.is_empty() && !r.default_method.is_empty() {
-        println!(
-            "\n  gesture-type confusion ({}; rows: truth, columns: estimate):",
-            r.default_method
-        );
-        let w = r.labels.iter().map(|l| l.len()).max().unwrap_or(4).max(4);
-        print!("  {:>w$}", "");
-        for l in &r.labels {
-            print!(" {:>w$}", l);
-        }
-        println!();
-        for (l, row) in r.labels.iter().zip(&r.confusion) {
-            print!("  {:>w$}", l);
-            for c in row {
-                print!(" {:>w$}", c);
-            }
-            println!();
-        }
-    }
 }

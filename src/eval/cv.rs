@@ -4,8 +4,9 @@
 //! ([`Library::hand_take`]), are estimated by [`estimate_folds`]; and the estimates are
 //! scored against the truth the library holds: phase, gesture type and finger motion.
 use crate::engine::{Backend, EngineError, Neighbor, Trajectories};
+use crate::estimate::candidates::Group;
 use crate::estimate::frames::FrameRestrict;
-use crate::estimate::gesture_type::Scorer;
+use crate::estimate::gesture_type::{Scorer, TypeModel};
 use crate::estimate::joerg::JoergWeights;
 use crate::estimate::model::{PhaseChoice, PhaseClassifier, ScorerChoice};
 use crate::estimate::pipeline::{
@@ -13,7 +14,7 @@ use crate::estimate::pipeline::{
     TakeEstimate,
 };
 use crate::estimate::retrieve::{align, blended_fingers, AlignedRetrieval};
-use crate::estimate::stats::{finger_error, turning, FeatureRow};
+use crate::estimate::stats::{finger_error, turning, FeatureRow, FEATURE_NAMES};
 use crate::estimate::tune::{tune_frames, FrameTuning, TuneOptions};
 use crate::library::{Library, LibraryError, LibraryTake};
 use crate::mocap::hand::HandSide;
@@ -77,6 +78,9 @@ pub struct EvalOptions {
     pub synth: SynthOptions,
     /// The method rows to run (by name, e.g. `mousas/auto`, `frames`); empty: all.
     pub only: Vec<String>,
+    /// Keep the default method's synthesised finger motion of every held-out segment
+    /// ([`EvalReport::recorded`]), for a report to draw.
+    pub record: bool,
 }
 
 impl Default for EvalOptions {
@@ -97,6 +101,7 @@ impl Default for EvalOptions {
             guard_s: 1.0,
             synth: SynthOptions::default(),
             only: Vec::new(),
+            record: false,
         }
     }
 }
@@ -170,6 +175,10 @@ pub struct EvalReport {
     /// Phase accuracy of each phase choice (Eq. 1's rules, and the six-feature scorers),
     /// each fitted on the folds of the paper's method.
     pub phase_choices: Vec<(String, f32)>,
+    /// The type stage's accuracy with feature subsets (the paper's Fig. 7/8), on the folds
+    /// of the paper's method with its scorer.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feature_accuracy: Option<FeatureAccuracy>,
     /// How often `auto` chose each phase choice across the folds.
     pub auto_phase_choices: BTreeMap<String, usize>,
     /// How often `auto` chose each scorer across the folds.
@@ -192,9 +201,78 @@ pub struct EvalReport {
     /// Every held-out segment (with `EvalOptions::details`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub segment_info: Vec<SegmentInfo>,
+    /// Wall-clock seconds of each stage (per hand: the all-pairs DTW, each method row's
+    /// folds, the still baselines, the oracle), in the order they ran.
+    pub stage_seconds: Vec<(String, f64)>,
+    /// With [`EvalOptions::record`]: the default method's held-out segments (not in the
+    /// JSON: `eval --out` draws them).
+    #[serde(skip)]
+    pub recorded: Vec<RecordedSegment>,
     /// The agreement on another set of takes, per phase choice (see `eval::cross_set`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cross_set: Option<Vec<crate::eval::cross_set::CrossSetRow>>,
+}
+
+/// Gesture-type accuracy of the type stage alone (truly active, labelled held-out
+/// segments) with some of the six features: each alone, and the first 1, 2, … 6 of them in
+/// the paper's order ([`FEATURE_NAMES`]).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct FeatureAccuracy {
+    pub features: Vec<String>,
+    /// `alone[f]`: with feature f only.
+    pub alone: Vec<f32>,
+    /// `cumulative[f]`: with features 0..=f.
+    pub cumulative: Vec<f32>,
+    /// Held-out segments each figure is over.
+    pub segments: usize,
+}
+
+/// Hit and count tallies the reference method's folds add to: per phase choice, and per
+/// feature subset (see [`SideEval::score_feature_subsets`]).
+struct StageTally {
+    phase: Vec<(usize, usize)>,
+    features: Vec<(usize, usize)>,
+}
+
+/// `row` with the features `keep` leaves out held constant (zero, the identity rotation).
+fn mask_features(row: &FeatureRow, keep: &[bool]) -> FeatureRow {
+    let mut out = *row;
+    if !keep[1] {
+        out.orientation = Quat::IDENTITY;
+    }
+    // FEATURE_NAMES puts the orientation second; the scalars keep their order around it.
+    for (s, f) in [0, 2, 3, 4, 5].into_iter().enumerate() {
+        if !keep[f] {
+            out.scalars[s] = 0.0;
+        }
+    }
+    out
+}
+
+fn feature_accuracy(tally: &[(usize, usize)]) -> Option<FeatureAccuracy> {
+    let n = FEATURE_NAMES.len();
+    let segments = tally.first().map_or(0, |t| t.1);
+    let rate = |(hit, total): (usize, usize)| hit as f32 / total.max(1) as f32;
+    (segments > 0).then(|| FeatureAccuracy {
+        features: FEATURE_NAMES.iter().map(|f| f.to_string()).collect(),
+        alone: tally[..n].iter().copied().map(rate).collect(),
+        cumulative: tally[n..].iter().copied().map(rate).collect(),
+        segments,
+    })
+}
+
+/// One held-out segment as the default method synthesised it.
+#[derive(Clone, Debug)]
+pub struct RecordedSegment {
+    /// The library segment (its source, side, frames, layout and truth).
+    pub segment: u32,
+    /// Mean finger joint angle to the truth, degrees.
+    pub error_deg: f32,
+    pub estimated_phase: Phase,
+    pub estimated_label: Option<u32>,
+    /// `frames × joints` local rotations in the segment's own layout: synthesised, true.
+    pub predicted: Vec<Quat>,
+    pub truth: Vec<Quat>,
 }
 
 /// Mean Eq. 12 costs of the transitions of one phase pair.
@@ -457,13 +535,25 @@ pub fn cross_validate_with_progress<B: Backend>(
         names.push("oracle".into());
     }
     let mut tallies: Vec<Tally> = names.iter().map(|_| Tally::default()).collect();
-    let mut phase_tally = vec![(0usize, 0usize); PhaseChoice::all().len()];
+    let mut phase_tally = StageTally {
+        phase: vec![(0, 0); PhaseChoice::all().len()],
+        features: vec![(0, 0); 2 * FEATURE_NAMES.len()],
+    };
 
     for &side in &options.sides {
         if !library.segments.iter().any(|s| s.side == side) {
             continue;
         }
         progress(&format!("{side} hand: DTW of every pair"), 0, 1);
+        let mut clock = std::time::Instant::now();
+        let mut lap = |report: &mut EvalReport, what: &str| {
+            let now = std::time::Instant::now();
+            let seconds = (now - clock).as_secs_f64();
+            report
+                .stage_seconds
+                .push((format!("{side} hand: {what}"), seconds));
+            clock = now;
+        };
         let index = Arc::new(HandIndex::new(
             backend,
             library,
@@ -474,6 +564,7 @@ pub fn cross_validate_with_progress<B: Backend>(
         // pairs once and let the folds read their samples.
         index.precompute_pairs()?;
         progress(&format!("{side} hand: DTW of every pair"), 1, 1);
+        lap(&mut report, "DTW of every pair");
         let side_eval = SideEval::new(&index, options);
         report.segments += side_eval.index.members().len();
         for (v, variant) in variants.iter().enumerate() {
@@ -484,8 +575,10 @@ pub fn cross_validate_with_progress<B: Backend>(
                 &mut report,
                 progress,
             )?;
+            lap(&mut report, &variant.name);
         }
         side_eval.run_baselines(&mut tallies, variants.len(), progress)?;
+        lap(&mut report, "baselines and oracle");
         let whole = EstimateOptions {
             method: Method::Joerg2012,
             ..options.estimate
@@ -494,9 +587,10 @@ pub fn cross_validate_with_progress<B: Backend>(
             report.joerg_weights.push((side, w));
         }
     }
+    report.feature_accuracy = feature_accuracy(&phase_tally.features);
     report.phase_choices = PhaseChoice::all()
         .iter()
-        .zip(phase_tally)
+        .zip(phase_tally.phase)
         .filter(|(_, (_, n))| *n > 0)
         .map(|(p, (a, n))| (p.name().to_string(), a as f32 / n as f32))
         .collect();
@@ -704,7 +798,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
         &self,
         variant: &Variant,
         tally: &mut Tally,
-        phase_tally: &mut [(usize, usize)],
+        phase_tally: &mut StageTally,
         report: &mut EvalReport,
         progress: Progress<'_>,
     ) -> Result<(), EvalError> {
@@ -776,7 +870,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
         options: EstimateOptions,
         variant: &Variant,
         tally: &mut Tally,
-        phase_tally: &mut [(usize, usize)],
+        phase_tally: &mut StageTally,
         report: &mut EvalReport,
         progress: Progress<'_>,
         done: &AtomicUsize,
@@ -812,7 +906,8 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             {
                 self.score_fold(fold, estimator, &fold_estimates, variant, tally, report)?;
                 if variant.segment_reference {
-                    self.score_phase_choices(fold, estimator, phase_tally);
+                    self.score_phase_choices(fold, estimator, &mut phase_tally.phase);
+                    self.score_feature_subsets(fold, estimator, &mut phase_tally.features);
                 }
             }
             let n = done.fetch_add(batch.len(), Ordering::Relaxed) + batch.len();
@@ -894,6 +989,17 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                 let real = self.library.fingers(g as usize)?;
                 let j = layout.joints.len();
                 tally.add_fingers(g, &predicted, &real, j);
+                if variant.is_default && self.options.record {
+                    let (sum, n) = finger_error(&predicted, &real);
+                    report.recorded.push(RecordedSegment {
+                        segment: g,
+                        error_deg: (sum / n.max(1) as f64) as f32,
+                        estimated_phase: e.phase,
+                        estimated_label: e.gesture,
+                        predicted: predicted.clone(),
+                        truth: real.to_vec(),
+                    });
+                }
                 if let (true, Some(confidence), true) =
                     (variant.is_default, &take_estimates.confidence, j > 0)
                 {
@@ -949,6 +1055,58 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
                     );
                     tally.1 += 1;
                 }
+            }
+        }
+    }
+
+    /// The type stage alone with feature subsets (Fig. 7/8): each of [`FEATURE_NAMES`]
+    /// alone, then the first 1, 2, … of them, fitted on the fold model's typed rows and
+    /// scored with its scorer on the held-out, truly active, labelled segments. A feature
+    /// left out is held constant in every row, so it adds nothing to any score.
+    fn score_feature_subsets(
+        &self,
+        fold: &Fold,
+        estimator: &Estimator<'a, B>,
+        tally: &mut [(usize, usize)],
+    ) {
+        let Some(model) = &estimator.model else {
+            return;
+        };
+        let (mut rows, mut labels) = (Vec::new(), Vec::new());
+        for (group, members) in &model.groups {
+            if let Group::Type(t) = group {
+                for &g in members {
+                    rows.push(FeatureRow::from(
+                        &self.library.segments[g as usize].features,
+                    ));
+                    labels.push(*t);
+                }
+            }
+        }
+        let held: Vec<(FeatureRow, u32)> = fold
+            .takes
+            .iter()
+            .flat_map(|(t, scored)| scored.iter().map(move |&p| self.takes[*t].segments[p]))
+            .filter_map(|g| {
+                let s = &self.library.segments[g as usize];
+                let label = s.label.filter(|_| s.phase == Phase::Active)?;
+                Some((FeatureRow::from(&s.features), label))
+            })
+            .collect();
+        if held.is_empty() || rows.is_empty() {
+            return;
+        }
+        let n = FEATURE_NAMES.len();
+        for (i, slot) in tally.iter_mut().enumerate() {
+            let mask: Vec<bool> = (0..n)
+                .map(|f| if i < n { f == i } else { f <= i - n })
+                .collect();
+            let masked: Vec<FeatureRow> = rows.iter().map(|r| mask_features(r, &mask)).collect();
+            let types = TypeModel::fit(&masked, &labels, model.types.n_types(), model.types.k);
+            for (row, label) in &held {
+                let got = types.classify(&mask_features(row, &mask), model.scorer);
+                slot.0 += usize::from(got.is_some_and(|d| d.label == *label));
+                slot.1 += 1;
             }
         }
     }

@@ -2,6 +2,7 @@
 //! labelled library.
 pub mod cross_set;
 pub mod cv;
+pub mod report;
 pub mod segmentation;
 
 pub use cv::{

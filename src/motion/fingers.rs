@@ -161,6 +161,25 @@ impl HandLayout {
         pos
     }
 
+    /// Forward kinematics of one frame of finger rotations (one local rotation per joint, in
+    /// layout order), relative to the wrist and in its frame: each joint's position, then
+    /// the end of each joint's bone. The identity rotations give [`HandLayout::rest_positions`].
+    pub fn posed_positions(&self, rotations: &[Quat]) -> (Vec<Vec3>, Vec<Vec3>) {
+        let parents = self.parents();
+        let bones = self.bones();
+        let n = self.joints.len();
+        let mut pos = vec![Vec3::ZERO; n];
+        let mut world = vec![Quat::IDENTITY; n];
+        for j in self.parent_first_order() {
+            let (base, turn) =
+                parents[j].map_or((Vec3::ZERO, Quat::IDENTITY), |p| (pos[p], world[p]));
+            pos[j] = base + turn * Vec3::from_array(self.joints[j].offset);
+            world[j] = turn * rotations.get(j).copied().unwrap_or(Quat::IDENTITY);
+        }
+        let ends = (0..n).map(|j| pos[j] + world[j] * bones[j]).collect();
+        (pos, ends)
+    }
+
     /// Each joint's rest bone vector: the stored `bone`, else the offset of a joint whose
     /// parent it is; a bone of (nearly) zero length, like the zero End Site of a fingertip
     /// nub, continues the direction the joint's own offset comes from.
