@@ -5,7 +5,7 @@
 //! scored against the truth the library holds: phase, gesture type and finger motion.
 use crate::engine::{Backend, EngineError, Neighbor, Trajectories};
 use crate::estimate::candidates::Group;
-use crate::estimate::frames::FrameRestrict;
+use crate::estimate::frames::{FrameOptions, FrameRestrict};
 use crate::estimate::gesture_type::{Scorer, TypeModel};
 use crate::estimate::joerg::JoergWeights;
 use crate::estimate::model::{PhaseChoice, PhaseClassifier, ScorerChoice};
@@ -14,7 +14,7 @@ use crate::estimate::pipeline::{
     TakeEstimate,
 };
 use crate::estimate::retrieve::{align, blended_fingers, AlignedRetrieval};
-use crate::estimate::stats::{finger_error, turning, FeatureRow, FEATURE_NAMES};
+use crate::estimate::stats::{angle_between, finger_error, turning, FeatureRow, FEATURE_NAMES};
 use crate::estimate::tune::{tune_frames, FrameTuning, TuneOptions};
 use crate::library::{Library, LibraryError, LibraryTake};
 use crate::mocap::hand::HandSide;
@@ -26,7 +26,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// What is held out together.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -78,6 +78,10 @@ pub struct EvalOptions {
     pub synth: SynthOptions,
     /// The method rows to run (by name, e.g. `mousas/auto`, `frames`); empty: all.
     pub only: Vec<String>,
+    /// Score every candidate of the oracle, instead of skipping those whose lower bound of
+    /// the error passes the best found: the same figures, slower (the reference the
+    /// pruned search is checked against).
+    pub oracle_exhaustive: bool,
     /// Keep the default method's synthesised finger motion of every held-out segment
     /// ([`EvalReport::recorded`]), for a report to draw.
     pub record: bool,
@@ -102,6 +106,7 @@ impl Default for EvalOptions {
             synth: SynthOptions::default(),
             only: Vec::new(),
             record: false,
+            oracle_exhaustive: false,
         }
     }
 }
@@ -732,6 +737,9 @@ struct SideEval<'i, 'a, B: Backend> {
     /// Every take of this hand, rebuilt from the library.
     takes: Vec<LibraryTake>,
     folds: Vec<Fold>,
+    /// Per-frame tunings by group of folds and untuned settings (see
+    /// [`SideEval::tune_group`]).
+    tunings: Mutex<Vec<(usize, FrameOptions, FrameTuning)>>,
 }
 
 impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
@@ -785,6 +793,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             options,
             takes,
             folds,
+            tunings: Mutex::new(Vec::new()),
         }
     }
 
@@ -814,9 +823,9 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
         } else {
             self.folds.len().max(1)
         };
-        for group in self.folds.chunks(group_size) {
+        for (g, group) in self.folds.chunks(group_size).enumerate() {
             let options = if tuned {
-                let tuning = self.tune_group(group, &variant.options)?;
+                let tuning = self.tune_group(g, group, &variant.options)?;
                 if variant.is_default {
                     *report
                         .frame_tuning_choices
@@ -845,21 +854,45 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
         Ok(())
     }
 
-    /// The per-frame tuning of a group of folds, on what none of them holds out.
+    /// The per-frame tuning of group `g` of folds, on what none of them holds out. The
+    /// tuning searches every kept frame whatever the restriction (it fits with
+    /// [`FrameRestrict::None`] and only passes the restriction through to its choice), so
+    /// `frames` and `frames/type` share one tuning per group instead of each running it.
     fn tune_group(
         &self,
+        g: usize,
         group: &[Fold],
         options: &EstimateOptions,
     ) -> Result<FrameTuning, EvalError> {
-        let mut held_out: Vec<u32> = group.iter().flat_map(|f| f.held_out.clone()).collect();
-        held_out.sort_unstable();
-        held_out.dedup();
-        Ok(tune_frames(
-            self.index,
-            options.frames,
-            |g| held_out.binary_search(&g).is_err(),
-            &TuneOptions::default(),
-        )?)
+        let key = FrameOptions {
+            restrict: FrameRestrict::None,
+            ..options.frames
+        };
+        let mut cache = self.tunings.lock().unwrap_or_else(|p| p.into_inner());
+        let tuning = match cache.iter().find(|(i, k, _)| *i == g && *k == key) {
+            Some((_, _, t)) => t.clone(),
+            None => {
+                let mut held_out: Vec<u32> =
+                    group.iter().flat_map(|f| f.held_out.clone()).collect();
+                held_out.sort_unstable();
+                held_out.dedup();
+                let t = tune_frames(
+                    self.index,
+                    key,
+                    |g| held_out.binary_search(&g).is_err(),
+                    &TuneOptions::default(),
+                )?;
+                cache.push((g, key, t.clone()));
+                t
+            }
+        };
+        Ok(FrameTuning {
+            chosen: FrameOptions {
+                restrict: options.frames.restrict,
+                ..tuning.chosen
+            },
+            ..tuning
+        })
     }
 
     /// Fits each of `folds` under `options`, estimates its takes, and scores them.
@@ -1193,46 +1226,267 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             .space
             .library_set(self.library, members)
             .map_err(EvalError::Engine)?;
+        let bounds = OracleBounds::new(self.library, members, &totals)?;
         progress(&stage, 0, scored.len());
-        for (done, &(f, g)) in scored.iter().enumerate() {
-            let fold = &self.folds[f];
-            let row: Vec<Neighbor> = members
-                .iter()
-                .filter(|&&r| fold.keeps(r))
-                .map(|&index| Neighbor {
-                    index,
-                    distance: 1.0,
-                })
-                .collect();
-            let q = members.binary_search(&g).unwrap_or(0);
-            let mut one = Trajectories::new(queries.dim()).map_err(EvalError::Engine)?;
-            one.push(queries.get(q))?;
-            let aligned = align(self.index.backend(), resident, &one, &[row])?;
-            let truth = self.library.fingers(g as usize)?;
-            let layout = &self.library.layouts[self.library.segments[g as usize].layout as usize];
-            // Every candidate's error in parallel (the angles dominate), the first
-            // smallest kept.
-            let errors = aligned
-                .into_par_iter()
-                .flatten()
-                .map(|a| {
-                    let single = AlignedRetrieval { weight: 1.0, ..a };
-                    let p = blended_fingers(self.library, std::slice::from_ref(&single), layout)?;
-                    let e = finger_error(&p, &truth);
-                    Ok((e.0 / e.1.max(1) as f64, p))
-                })
-                .collect::<Result<Vec<_>, LibraryError>>()?;
-            let mut best: Option<(f64, Vec<Quat>)> = None;
-            for e in errors {
-                if best.as_ref().is_none_or(|b| e.0 < b.0) {
-                    best = Some(e);
-                }
-            }
-            if let Some((_, p)) = best {
+        let done = AtomicUsize::new(0);
+        // Each scored segment's search is independent: in parallel, then tallied in order
+        // (the sums are the same as one by one).
+        let found = scored
+            .par_iter()
+            .map(|&(f, g)| {
+                let best = self.oracle(&self.folds[f], g, &queries, &bounds);
+                let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+                progress(&stage, n, scored.len());
+                best
+            })
+            .collect::<Result<Vec<_>, EvalError>>()?;
+        for (&(_, g), best) in scored.iter().zip(found) {
+            if let Some(p) = best {
+                let truth = self.library.fingers(g as usize)?;
+                let layout =
+                    &self.library.layouts[self.library.segments[g as usize].layout as usize];
                 tallies[i_oracle].add_fingers(g, &p, &truth, layout.joints.len());
             }
-            progress(&stage, done + 1, scored.len());
         }
         Ok(())
     }
+
+    /// The oracle's pick for held-out segment `g`: among the fold's kept segments, the
+    /// one whose DTW-aligned finger motion is nearest the truth (the first such in library
+    /// order), as `frames × joints` rotations. Candidates are aligned and scored in order
+    /// of a lower bound of their error ([`OracleBounds`]), and the search stops where the
+    /// bound passes the best error found: the same pick as scoring every candidate
+    /// ([`EvalOptions::oracle_exhaustive`] does that), without aligning most of them.
+    fn oracle(
+        &self,
+        fold: &Fold,
+        g: u32,
+        queries: &Trajectories,
+        bounds: &OracleBounds,
+    ) -> Result<Option<Vec<Quat>>, EvalError> {
+        let members = self.index.members();
+        let resident = self.index.resident();
+        let q = members.binary_search(&g).unwrap_or(0);
+        let mut one = Trajectories::new(queries.dim()).map_err(EvalError::Engine)?;
+        one.push(queries.get(q))?;
+        let truth = self.library.fingers(g as usize)?;
+        let layout = &self.library.layouts[self.library.segments[g as usize].layout as usize];
+        // (position among the members, lower bound), for every kept candidate.
+        let query = bounds.query(q, &truth);
+        let mut candidates: Vec<(usize, f64)> = (0..members.len())
+            .filter(|&i| fold.keeps(members[i]))
+            .map(|i| {
+                let lb = if self.options.oracle_exhaustive {
+                    0.0
+                } else {
+                    query.as_ref().map_or(0.0, |qb| bounds.coarse(qb, i))
+                };
+                (i, lb)
+            })
+            .collect();
+        candidates.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        // (error, position, rotations) of the best so far.
+        let mut best: Option<(f64, usize, Vec<Quat>)> = None;
+        let beaten = |lb: f64, best: &Option<(f64, usize, Vec<Quat>)>| {
+            best.as_ref().is_some_and(|b| lb > b.0 + ORACLE_SLACK_DEG)
+        };
+        let mut batch: Vec<usize> = Vec::with_capacity(ORACLE_BATCH);
+        let mut next = 0;
+        while next < candidates.len() || !batch.is_empty() {
+            while batch.len() < ORACLE_BATCH && next < candidates.len() {
+                let (i, coarse) = candidates[next];
+                if beaten(coarse, &best) {
+                    // Sorted by the coarse bound: every later candidate is beaten too.
+                    next = candidates.len();
+                    break;
+                }
+                next += 1;
+                let fine = match (&query, self.options.oracle_exhaustive) {
+                    (Some(qb), false) => bounds.fine(qb, i),
+                    _ => 0.0,
+                };
+                if !beaten(fine, &best) {
+                    batch.push(i);
+                }
+            }
+            if batch.is_empty() {
+                break;
+            }
+            let row: Vec<Neighbor> = batch
+                .iter()
+                .map(|&i| Neighbor {
+                    index: members[i],
+                    distance: 1.0,
+                })
+                .collect();
+            let aligned = align(self.index.backend(), resident, &one, &[row])?;
+            for (a, &i) in aligned.into_iter().flatten().zip(&batch) {
+                let single = AlignedRetrieval { weight: 1.0, ..a };
+                let p = blended_fingers(self.library, std::slice::from_ref(&single), layout)?;
+                let e = finger_error(&p, &truth);
+                let e = e.0 / e.1.max(1) as f64;
+                if best
+                    .as_ref()
+                    .is_none_or(|b| e < b.0 || (e == b.0 && i < b.1))
+                {
+                    best = Some((e, i, p));
+                }
+            }
+            batch.clear();
+        }
+        Ok(best.map(|(_, _, p)| p))
+    }
+}
+
+/// Candidates the oracle aligns at a time before it checks its bounds again.
+const ORACLE_BATCH: usize = 16;
+
+/// How far (degrees) a candidate's lower bound must pass the best error before it is
+/// skipped: the bound and the error are summed in a different order, so they may differ
+/// by rounding; this keeps a skipped candidate truly worse.
+const ORACLE_SLACK_DEG: f64 = 1e-3;
+
+/// Lower bounds of the oracle's finger error. The geodesic angle is a metric on
+/// rotations, so for any reference rotation m, angle(a, b) ≥ |angle(a, m) − angle(b, m)|.
+/// A candidate's aligned frames are some of its own frames, so each true frame's error on
+/// a joint is at least the gap between its angle to m and the range of the candidate's
+/// angles to m on that joint. Two references per joint: the rest pose and the hand's mean
+/// pose. Only candidates of the query's own layout are bounded (others are retargeted
+/// first); they get 0 and are always scored.
+struct OracleBounds {
+    /// Per member: its layout, and per reference and joint the (min, max) angle to it,
+    /// degrees.
+    ranges: Vec<(u32, Vec<(f32, f32)>)>,
+    /// Per layout, the references: rest pose, mean pose (per joint).
+    references: BTreeMap<u32, [Vec<Quat>; 2]>,
+}
+
+/// A query's side of the bounds: its layout, per frame, reference and joint its angle,
+/// and per reference and joint the range of those angles.
+struct QueryBounds {
+    layout: u32,
+    joints: usize,
+    angles: Vec<f32>,
+    range: Vec<(f32, f32)>,
+}
+
+impl OracleBounds {
+    fn new(
+        library: &Library,
+        members: &[u32],
+        totals: &BTreeMap<u32, Vec<Vec4>>,
+    ) -> Result<Self, LibraryError> {
+        let references: BTreeMap<u32, [Vec<Quat>; 2]> = totals
+            .iter()
+            .map(|(&l, sum)| {
+                let mean = sum
+                    .iter()
+                    .map(|v| {
+                        if v.length_squared() > 1e-12 {
+                            Quat::from_vec4(v.normalize())
+                        } else {
+                            Quat::IDENTITY
+                        }
+                    })
+                    .collect();
+                (l, [vec![Quat::IDENTITY; sum.len()], mean])
+            })
+            .collect();
+        let ranges = members
+            .par_iter()
+            .map(|&g| {
+                let s = &library.segments[g as usize];
+                let refs = &references[&s.layout];
+                let f = library.fingers(g as usize)?;
+                Ok((s.layout, angle_ranges(&angles_to(&f, refs), refs[0].len())))
+            })
+            .collect::<Result<Vec<_>, LibraryError>>()?;
+        Ok(OracleBounds { ranges, references })
+    }
+
+    /// The query side for member `q` with true fingers `truth`.
+    fn query(&self, q: usize, truth: &[Quat]) -> Option<QueryBounds> {
+        let layout = *self.ranges.get(q).map(|(l, _)| l)?;
+        let refs = self.references.get(&layout)?;
+        let joints = refs[0].len();
+        if joints == 0 {
+            return None;
+        }
+        let angles = angles_to(truth, refs);
+        let range = angle_ranges(&angles, joints);
+        Some(QueryBounds {
+            layout,
+            joints,
+            angles,
+            range,
+        })
+    }
+
+    /// A bound from the ranges alone (every frame of the query lies in its own range).
+    fn coarse(&self, q: &QueryBounds, i: usize) -> f64 {
+        let (layout, r) = &self.ranges[i];
+        if *layout != q.layout {
+            return 0.0;
+        }
+        let mut sum = 0.0f64;
+        for j in 0..q.joints {
+            let gap = |k: usize| {
+                let (a, b) = (q.range[k * q.joints + j], r[k * q.joints + j]);
+                (a.0 - b.1).max(b.0 - a.1).max(0.0)
+            };
+            sum += gap(0).max(gap(1)) as f64;
+        }
+        sum / q.joints as f64
+    }
+
+    /// The per-frame bound (the mean over frames and joints, as the error is).
+    fn fine(&self, q: &QueryBounds, i: usize) -> f64 {
+        let (layout, r) = &self.ranges[i];
+        if *layout != q.layout {
+            return 0.0;
+        }
+        let j = q.joints;
+        let mut sum = 0.0f64;
+        for frame in q.angles.chunks(2 * j) {
+            for x in 0..j {
+                let gap = |k: usize| {
+                    let (lo, hi) = r[k * j + x];
+                    let a = frame[k * j + x];
+                    (lo - a).max(a - hi).max(0.0)
+                };
+                sum += gap(0).max(gap(1)) as f64;
+            }
+        }
+        sum / (q.angles.len() / 2).max(1) as f64
+    }
+}
+
+/// Per frame, per reference, per joint: the angle (degrees) of `rotations` (`frames ×
+/// joints`) to the references.
+fn angles_to(rotations: &[Quat], refs: &[Vec<Quat>; 2]) -> Vec<f32> {
+    let j = refs[0].len().max(1);
+    let mut out = Vec::with_capacity(rotations.len() * 2);
+    for frame in rotations.chunks(j) {
+        for r in refs {
+            out.extend(
+                frame
+                    .iter()
+                    .zip(r)
+                    .map(|(q, m)| angle_between(*q, *m).to_degrees()),
+            );
+        }
+    }
+    out
+}
+
+/// Per reference and joint, the (min, max) over frames of [`angles_to`]'s angles.
+fn angle_ranges(angles: &[f32], joints: usize) -> Vec<(f32, f32)> {
+    let mut out = vec![(f32::INFINITY, f32::NEG_INFINITY); 2 * joints];
+    for frame in angles.chunks(2 * joints.max(1)) {
+        for (r, &a) in out.iter_mut().zip(frame) {
+            r.0 = r.0.min(a);
+            r.1 = r.1.max(a);
+        }
+    }
+    out
 }

@@ -96,7 +96,14 @@ fn trace(input: &ReportInput<'_>) -> Result<Option<Trace>, ReportError> {
     let recorded = &input.report.recorded;
     let source_of = |r: &RecordedSegment| library.segments[r.segment as usize].source;
     let source = match input.trace_file {
-        None => match recorded.iter().map(source_of).min() {
+        // The first take with an active segment (a take at rest shows little).
+        None => match recorded
+            .iter()
+            .filter(|r| library.segments[r.segment as usize].phase == Phase::Active)
+            .map(source_of)
+            .min()
+            .or_else(|| recorded.iter().map(source_of).min())
+        {
             Some(s) => s,
             None => return Ok(None),
         },
@@ -134,12 +141,16 @@ fn trace(input: &ReportInput<'_>) -> Result<Option<Trace>, ReportError> {
             }
         }
     };
-    // The first hand of that take with held-out segments.
-    let Some(side) = recorded
-        .iter()
-        .find(|r| source_of(r) == source)
-        .map(|r| library.segments[r.segment as usize].side)
-    else {
+    // The hand of that take with the most held-out segments (the one that gestures).
+    let mut sides: Vec<(usize, crate::mocap::hand::HandSide)> = Vec::new();
+    for r in recorded.iter().filter(|r| source_of(r) == source) {
+        let side = library.segments[r.segment as usize].side;
+        match sides.iter_mut().find(|(_, s)| *s == side) {
+            Some(e) => e.0 += 1,
+            None => sides.push((1, side)),
+        }
+    }
+    let Some(&(_, side)) = sides.iter().max_by_key(|(n, _)| *n) else {
         return Ok(None);
     };
     let Some(take) = library.hand_take(source, side) else {
@@ -293,34 +304,52 @@ fn figures(input: &ReportInput<'_>) -> Result<Vec<(String, Vec<u8>, String)>, Re
         ));
     }
     if !r.transitions.is_empty() {
-        let names: Vec<String> = r.transitions.iter().map(|c| c.phases.clone()).collect();
+        // The pairs' costs differ by orders of magnitude: each is drawn against its own
+        // global cost, the absolute means stay in the table.
+        let names: Vec<String> = r
+            .transitions
+            .iter()
+            .map(|c| format!("{} (×{})", c.phases, c.count))
+            .collect();
+        let relative = |c: &crate::eval::cv::TransitionCosts, v: f64| {
+            (c.global_cost > 0.0).then(|| 100.0 * v / c.global_cost)
+        };
         let png = plots::bar_chart(
             "transitions",
-            "Transition cost, global vs local, per phase pair (Fig. 13, Eq. 12)",
+            "Transition cost, local against global, per phase pair (Fig. 13, Eq. 12)",
             &names,
             &[
                 Bars {
                     name: "global (whole hand at one frame)",
-                    values: r.transitions.iter().map(|c| Some(c.global_cost)).collect(),
+                    values: r
+                        .transitions
+                        .iter()
+                        .map(|c| relative(c, c.global_cost))
+                        .collect(),
                 },
                 Bars {
                     name: "local (each hand part at its own frame)",
-                    values: r.transitions.iter().map(|c| Some(c.local_cost)).collect(),
+                    values: r
+                        .transitions
+                        .iter()
+                        .map(|c| relative(c, c.local_cost))
+                        .collect(),
                 },
             ],
-            "mean Eq. 12 cost (rad²)",
+            "mean Eq. 12 cost, % of the global transition's",
             r.transitions
                 .iter()
-                .map(|c| c.global_cost.max(c.local_cost))
-                .fold(1e-9, f64::max)
-                * 1.2,
-            &|v| format!("{v:.2e}"),
+                .filter_map(|c| relative(c, c.local_cost))
+                .fold(100.0, f64::max)
+                * 1.3,
+            &|v| format!("{v:.1} %"),
         )?;
         out.push((
             "transitions.png".into(),
             png,
             "Mean Eq. 12 cost at the joins of consecutive synthesised segments, per phase \
-             pair: one transition for the whole hand (global) against one per hand part \
+             pair, in percent of the global transition's (the absolute means are in the \
+             table): one transition for the whole hand (global) against one per hand part \
              (local)."
                 .into(),
         ));

@@ -135,6 +135,7 @@ pub fn bar_chart(
             .build_cartesian_2d(-0.5f64..n as f64 - 0.5, 0f64..y_max)?;
         chart
             .configure_mesh()
+            .light_line_style(TRANSPARENT)
             .disable_x_mesh()
             .x_labels(n)
             .x_label_formatter(&|x| category(categories, *x))
@@ -212,6 +213,7 @@ pub fn feature_chart(
             .build_cartesian_2d(-0.5f64..n as f64 - 0.5, 0f64..105.0)?;
         chart
             .configure_mesh()
+            .light_line_style(TRANSPARENT)
             .disable_x_mesh()
             .x_labels(n)
             .x_label_formatter(&|x| category(&cumulative_labels, *x))
@@ -290,17 +292,25 @@ pub fn confusion_chart(
             .build_cartesian_2d(-0.5f64..n as f64 - 0.5, -0.5f64..n as f64 - 0.5)?;
         // Rows from the top: the first truth label is the top row.
         let flip = |i: usize| (n - 1 - i) as f64;
-        let rev: Vec<String> = labels.iter().rev().cloned().collect();
+        // Columns by number (names would overlap), rows by name and number.
+        let numbers: Vec<String> = (1..=n).map(|i| i.to_string()).collect();
+        let rev: Vec<String> = labels
+            .iter()
+            .enumerate()
+            .rev()
+            .map(|(i, l)| format!("{l} ({})", i + 1))
+            .collect();
         chart
             .configure_mesh()
+            .light_line_style(TRANSPARENT)
             .disable_mesh()
             .x_labels(n)
             .y_labels(n)
-            .x_label_formatter(&|x| category(labels, *x))
+            .x_label_formatter(&|x| category(&numbers, *x))
             .y_label_formatter(&|y| category(&rev, *y))
             .x_label_style(style(13))
             .y_label_style(style(13))
-            .x_desc("estimated type")
+            .x_desc("estimated type (numbered as the rows)")
             .y_desc("true type")
             .axis_desc_style(style(16))
             .draw()?;
@@ -365,11 +375,13 @@ pub fn methods_chart(rows: &[MethodBar]) -> Result<Vec<u8>, PlotError> {
         .filter_map(|r| r.speed_ratio)
         .fold(1.2f32, f32::max) as f64
         * 1.1;
-    let gap_min = rows
+    // Far below zero (the rest pose often is) would squeeze every real method's bar.
+    let gap_min = (rows
         .iter()
         .filter_map(|r| r.gap_closed)
         .fold(0.0f32, f32::min) as f64
-        * 100.0;
+        * 100.0)
+        .max(-60.0);
     canvas.draw(|root| {
         root.fill(&WHITE)?;
         let (top, body) = root.split_vertically(40);
@@ -413,6 +425,7 @@ pub fn methods_chart(rows: &[MethodBar]) -> Result<Vec<u8>, PlotError> {
                 .build_cartesian_2d(lo..hi, -0.5f64..n as f64 - 0.5)?;
             chart
                 .configure_mesh()
+                .light_line_style(TRANSPARENT)
                 .disable_y_mesh()
                 .y_labels(n)
                 .y_label_formatter(&|y| {
@@ -544,6 +557,7 @@ pub fn trace_chart(
             .build_cartesian_2d(0f64..t_max, 0f64..v_max)?;
         chart
             .configure_mesh()
+            .light_line_style(TRANSPARENT)
             .disable_x_mesh()
             .y_desc(format!("wrist speed ({speed_unit})"))
             .x_label_style(style(13))
@@ -626,6 +640,7 @@ pub fn trace_chart(
             .build_cartesian_2d(0f64..t_max, 0f64..flex_max)?;
         chart
             .configure_mesh()
+            .light_line_style(TRANSPARENT)
             .disable_x_mesh()
             .x_desc("time (s)")
             .y_desc("finger flexion (degrees)")
