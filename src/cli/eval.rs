@@ -175,7 +175,8 @@ pub fn run(globals: &Globals, args: &EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Estimates the --test takes under every phase choice (the default first) and scores them.
+/// Estimates the --test takes with the paper's method under every phase choice (the default
+/// first) and scores them.
 fn cross_set_report<B: fmgpu::engine::Backend>(
     backend: &B,
     library: &fmgpu::library::Library,
@@ -210,11 +211,11 @@ fn cross_set_report<B: fmgpu::engine::Backend>(
     let mut choices = vec![default];
     choices.extend(PhaseChoice::all().into_iter().filter(|c| *c != default));
     choices.push(PhaseChoice::Auto);
-    Ok(cross_set(
-        backend,
-        library,
-        &takes,
-        &options.estimate,
-        &choices,
-    )?)
+    // The phase rules are the paper's method's stage: under the per-frame default every
+    // rule would report the same frames' phases.
+    let paper = fmgpu::estimate::pipeline::EstimateOptions {
+        method: fmgpu::estimate::pipeline::Method::Mousas,
+        ..options.estimate
+    };
+    Ok(cross_set(backend, library, &takes, &paper, &choices)?)
 }

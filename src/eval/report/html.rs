@@ -73,7 +73,11 @@ const SCRIPT: &str = r#"
       ' (' + (s.label || s.phase) + ', ' + s.error_deg.toFixed(1) + '\u00b0)';
     select.appendChild(o);
   });
-  var current = 0, frame = 0, playing = true, last = null, acc = 0;
+  // `#segment=N` in the address opens segment N (a link to one case, a scripted screenshot).
+  var wanted = /segment=(\d+)/.exec(window.location.hash);
+  var current = wanted ? Math.min(+wanted[1], segs.length - 1) : 0;
+  var frame = 0, playing = true, last = null, acc = 0;
+  select.value = current;
   var views = [
     { name: 'palm view', axis: [0, 1] },
     { name: 'side view', axis: [2, 1] }
@@ -184,9 +188,9 @@ pub fn page(
     out.push_str("<h2 id=\"figures\">Figures</h2>\n");
     let b64 = base64::engine::general_purpose::STANDARD;
     for (name, png, caption) in plots {
-        let _ = write!(
+        let _ = writeln!(
             out,
-            "<figure id=\"{}\"><img alt=\"{}\" src=\"data:image/png;base64,{}\"><figcaption>{}</figcaption></figure>\n",
+            "<figure id=\"{}\"><img alt=\"{}\" src=\"data:image/png;base64,{}\"><figcaption>{}</figcaption></figure>",
             escape(name.trim_end_matches(".png")),
             escape(caption),
             b64.encode(png),

@@ -354,6 +354,41 @@ fn figures(input: &ReportInput<'_>) -> Result<Vec<(String, Vec<u8>, String)>, Re
                 .into(),
         ));
     }
+    if let Some(rows) = r.cross_set.as_ref().filter(|rows| !rows.is_empty()) {
+        let names: Vec<String> = rows.iter().map(|c| c.phase.clone()).collect();
+        let png = plots::bar_chart(
+            "cross_set",
+            "Another set, estimated against the whole labelled set (Fig. 6, other sets)",
+            &names,
+            &[
+                Bars {
+                    name: "phase agreement",
+                    values: rows
+                        .iter()
+                        .map(|c| Some(100.0 * c.phase_agreement as f64))
+                        .collect(),
+                },
+                Bars {
+                    name: "type agreement (active in both)",
+                    values: rows
+                        .iter()
+                        .map(|c| c.type_agreement.map(|t| 100.0 * t as f64))
+                        .collect(),
+                },
+            ],
+            "agreement with the labels (%)",
+            118.0,
+            &|v| format!("{v:.1}"),
+        )?;
+        out.push((
+            "cross_set.png".into(),
+            png,
+            "The --test takes estimated against the whole labelled set, per phase rule (the \
+             default first): the share of segments whose phase agrees with the --truth \
+             labels, and of those active in both whose type agrees."
+                .into(),
+        ));
+    }
     if let Some(t) = trace(input)? {
         let png = plots::trace_chart(
             &t.title,

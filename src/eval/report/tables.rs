@@ -210,7 +210,8 @@ pub fn tables(r: &EvalReport, options: &EvalOptions) -> Vec<Table> {
     }
     if let Some(rows) = &r.cross_set {
         out.push(Table {
-            title: "Other set, estimated against the whole labelled set".into(),
+            title: "Other set, estimated by the paper's method against the whole labelled set"
+                .into(),
             header: strings(["phase by", "phase", "type", "segments", "active in both"]),
             rows: rows
                 .iter()
