@@ -257,6 +257,43 @@ mod tests {
     use crate::mocap::detect_hands;
 
     #[test]
+    fn posed_positions_chain_the_rotations_down_each_finger() {
+        let s = humanoid_skeleton();
+        let hands = detect_hands(&s).unwrap();
+        let layout = HandLayout::of(&s, hands.get(HandSide::Right).unwrap());
+        let n = layout.joints.len();
+        let (rest, ends) = layout.posed_positions(&vec![Quat::IDENTITY; n]);
+        assert_eq!(rest, layout.rest_positions());
+        let bones = layout.bones();
+        for j in 0..n {
+            assert!((ends[j] - (rest[j] + bones[j])).length() < 1e-5);
+        }
+        // A quarter turn about z at the index finger's first joint: that joint stays, its
+        // child's offset (4 units along -x) turns to -y, and so does the rest of the finger.
+        let i1 = layout
+            .joints
+            .iter()
+            .position(|j| j.name == "RightHandIndex1")
+            .unwrap();
+        let mut rotations = vec![Quat::IDENTITY; n];
+        rotations[i1] = Quat::from_rotation_z(std::f32::consts::FRAC_PI_2);
+        let (posed, _) = layout.posed_positions(&rotations);
+        assert!((posed[i1] - rest[i1]).length() < 1e-5);
+        let i2 = i1 + 1;
+        assert_eq!(layout.joints[i2].parent.as_deref(), Some("RightHandIndex1"));
+        let expected = rest[i1] + Vec3::new(0.0, -4.0, 0.0);
+        assert!((posed[i2] - expected).length() < 1e-4, "{:?}", posed[i2]);
+        // Other fingers do not move.
+        for j in (0..n).filter(|&j| layout.joints[j].part != HandPart::Index) {
+            assert!(
+                (posed[j] - rest[j]).length() < 1e-5,
+                "{}",
+                layout.joints[j].name
+            );
+        }
+    }
+
+    #[test]
     fn layouts_stored_before_the_hierarchy_fields_fall_back_to_part_and_rank() {
         let s = humanoid_skeleton();
         let hands = detect_hands(&s).unwrap();
