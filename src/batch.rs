@@ -507,8 +507,9 @@ mod tests {
         let (mut j, start) = DoneJournal::open(&path, "run A", false).unwrap();
         assert_eq!(start, JournalStart::Fresh);
         assert!(j.done(&input, &output).is_none());
-        j.record(&input, &output, serde_json::json!({"n": 1}))
-            .unwrap();
+        // A figure the parser without float_roundtrip reads back one ulp off.
+        let record = serde_json::json!({"n": 1, "deg": 1.3699134588241577f64});
+        j.record(&input, &output, record.clone()).unwrap();
         drop(j);
         // A line cut short by a kill is ignored.
         std::fs::OpenOptions::new()
@@ -522,7 +523,7 @@ mod tests {
         ));
         let (j, start) = DoneJournal::open(&path, "run A", true).unwrap();
         assert_eq!(start, JournalStart::Resumed(1));
-        assert_eq!(j.done(&input, &output), Some(&serde_json::json!({"n": 1})));
+        assert_eq!(j.done(&input, &output), Some(&record));
         assert!(j.done(&input, &dir.join("elsewhere.bvh")).is_none());
         // An input changed since is done again; so is one whose output went missing.
         std::fs::write(&input, "xx").unwrap();
