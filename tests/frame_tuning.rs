@@ -2,10 +2,11 @@
 //! choice made on a library that never had the fold's held-out file (so it cannot have seen
 //! it), a fold never reads the library's stored choice, and the stored choice survives the
 //! library file and is what a user's estimator runs with.
+//! A big library is tuned on a sample of its takes.
 use fmgpu::cpu::CpuBackend;
 use fmgpu::estimate::frames::FrameOptions;
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, FrameTune, HandIndex, Method};
-use fmgpu::estimate::tune::{tune_frames, tune_library, TuneOptions};
+use fmgpu::estimate::tune::{tune_frames, tune_library, tuning_sample, TuneOptions};
 use fmgpu::library::build::{build_library, BuildOptions, LabelSource};
 use fmgpu::library::Library;
 use fmgpu::mocap::HandSide;
@@ -153,4 +154,83 @@ fn the_stored_choice_round_trips_and_only_a_whole_library_fit_reads_it() {
     .expect("tuning");
     assert_eq!(tuned, &reference);
     assert_eq!(fold.frames.as_ref().expect("fit").options, reference.chosen);
+}
+
+#[test]
+fn a_big_library_is_tuned_on_a_sample_of_its_takes_and_reads_only_that() {
+    let backend = CpuBackend::new();
+    let lib = build(&inputs());
+    let side = HandSide::Right;
+    let members: Vec<u32> = (0..lib.len() as u32)
+        .filter(|&g| lib.segments[g as usize].side == side)
+        .collect();
+    let frames =
+        |gs: &[u32]| -> usize { gs.iter().map(|&g| lib.segments[g as usize].frames()).sum() };
+    let total = frames(&members);
+    let options = TuneOptions {
+        max_frames: total / 3,
+        ..TuneOptions::default()
+    };
+    // Under the cap: everything.
+    assert_eq!(tuning_sample(&lib, &members, total), members);
+    let sample = tuning_sample(&lib, &members, options.max_frames);
+    let mut takes: Vec<u32> = sample
+        .iter()
+        .map(|&g| lib.segments[g as usize].source)
+        .collect();
+    takes.dedup();
+    let all_takes = inputs().len();
+    assert_eq!(takes.len(), all_takes.min(16), "{takes:?}");
+    // Each sampled take gives its leading segments, overshooting its share by at most one.
+    let share = options.max_frames / takes.len();
+    for &t in &takes {
+        let whole = lib.take_segments(t, side);
+        let used: Vec<u32> = whole
+            .iter()
+            .copied()
+            .filter(|g| sample.contains(g))
+            .collect();
+        assert_eq!(used, whole[..used.len()], "take {t}: not a leading run");
+        let last = lib.segments[*used.last().unwrap() as usize].frames();
+        assert!(
+            frames(&used) < share + last,
+            "take {t}: {} frames",
+            frames(&used)
+        );
+    }
+    assert!(
+        frames(&sample) < total * 2 / 3,
+        "{} of {total}",
+        frames(&sample)
+    );
+
+    // Tuning the whole index under the cap searches the sample only; an index of the
+    // sample alone (what `index` builds, so that the rest is never read) holds out the
+    // same takes and differs only where a sampled take was cut (its last frame, and the
+    // windows near it).
+    let base = FrameOptions::default();
+    let whole_index = HandIndex::new(&backend, &lib, side, 0.0).expect("index");
+    let capped = tune_frames(&whole_index, base, |_| true, &options).expect("tuning");
+    let sample_index =
+        HandIndex::of_segments(&backend, &lib, side, 0.0, sample.clone()).expect("index");
+    let alone = tune_frames(&sample_index, base, |_| true, &options).expect("tuning");
+    assert!(capped.library_frames <= frames(&sample));
+    assert!(alone.library_frames <= capped.library_frames + takes.len());
+    assert_eq!(
+        (capped.units, capped.held_out),
+        (alone.units, alone.held_out)
+    );
+    for t in [&capped, &alone] {
+        let chosen = t.chosen_trial().expect("chosen");
+        assert!(chosen.error_deg < t.mean_pose_deg, "{chosen:?}");
+    }
+    // And the cap changes what is searched (the test can fail).
+    let uncapped =
+        tune_frames(&whole_index, base, |_| true, &TuneOptions::default()).expect("tuning");
+    let rows = whole_index
+        .library_frames(&base.window)
+        .expect("frames")
+        .rows();
+    assert_eq!(uncapped.library_frames, rows);
+    assert_ne!(uncapped.trials, capped.trials);
 }

@@ -255,7 +255,11 @@ fn run_backend(
     // Library write alone: the same segments through the writer again.
     let t = Instant::now();
     let copy = archive.dir.join("copy.fmlib");
-    fmgpu::library::merge::merge_libraries(std::slice::from_ref(&lib_path), &copy)?;
+    fmgpu::library::merge::merge_libraries(
+        std::slice::from_ref(&lib_path),
+        &copy,
+        None::<&AnyBackend>,
+    )?;
     let write = t.elapsed().as_secs_f64();
     let lib_mb = std::fs::metadata(&copy)?.len() as f64 / 1e6;
 

@@ -9,11 +9,8 @@ use super::Globals;
 use anyhow::{bail, Context};
 use clap::Args;
 use fmgpu::batch::{BatchSummary, Shard};
-use fmgpu::estimate::frames::FrameOptions;
-use fmgpu::estimate::tune::tune_library;
 use fmgpu::fsutil::{check_output, interrupt};
 use fmgpu::library::build::{index_files, BuildOptions, IndexOptions};
-use fmgpu::library::Library;
 use fmgpu::mocap::hand::HandMapFile;
 use std::path::{Path, PathBuf};
 
@@ -103,6 +100,8 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
         batch_bytes: args.batch_mb << 20,
         resume: args.resume,
         strict: args.strict,
+        // A shard is a part of a library: `fmgpu merge` tunes the whole.
+        tune: !args.no_tune && args.shard.is_none(),
     };
     options.build.analysis.wrist.normalize_scale = !args.no_scale_normalize;
     if args.strict {
@@ -112,8 +111,17 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
     }
     let progress = BatchProgress::new("indexing", args.quiet);
     let _cooperate = interrupt::Cooperate::new();
+    let tuning_said = std::sync::Once::new();
     let report = index_files(&backend, &files, &labels, &args.output, &options, &|p| {
-        progress.update(p.files_done, p.files_total, p.bytes_done, p.bytes_total)
+        progress.update(p.files_done, p.files_total, p.bytes_done, p.bytes_total);
+        if p.tuning && !args.quiet {
+            tuning_said.call_once(|| {
+                progress.finish();
+                eprintln!(
+                    "tuning the per-frame method on the library (held-out takes or blocks) ..."
+                );
+            });
+        }
     })
     .with_context(|| format!("indexing into {}", args.output.display()))?;
     progress.finish();
@@ -160,9 +168,8 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
             "no segments with finger motion in the inputs; nothing written".into(),
         );
     }
-    // A shard is a part of a library: `fmgpu merge` tunes the whole.
-    if !args.no_tune && args.shard.is_none() {
-        tune_written(&backend, &args.output)?;
+    for t in &report.tunings {
+        print_tuning(t);
     }
     println!(
         "wrote {}: {} segments ({} active, {} passive) from {} of {} files{}, {} labels",
@@ -190,20 +197,4 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
         eprintln!("note: {no_fingers} hand(s) had no finger joints and were not indexed");
     }
     args.skips.finish(&summary, "files")
-}
-
-/// Tunes the per-frame method on the library written at `path` and stores the choice in it
-/// (rewritten atomically).
-pub fn tune_written<B: fmgpu::engine::Backend>(backend: &B, path: &Path) -> anyhow::Result<()> {
-    eprintln!("tuning the per-frame method on the library (held-out takes or blocks) ...");
-    let mut library = Library::load(path)?;
-    let tunings = tune_library(backend, &mut library, FrameOptions::default())
-        .context("tuning the per-frame method")?;
-    for t in &tunings {
-        print_tuning(t);
-    }
-    library
-        .save(path)
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
 }

@@ -30,8 +30,14 @@ pub fn run(globals: &super::Globals, args: &MergeArgs) -> anyhow::Result<()> {
         .map(|p| ("the input", p.as_path()))
         .collect();
     check_output(&args.output, &protected)?;
-    let report = merge_libraries(&args.inputs, &args.output)
+    let backend = (!args.no_tune)
+        .then(|| super::open_backend(globals.backend))
+        .transpose()?;
+    let report = merge_libraries(&args.inputs, &args.output, backend.as_ref())
         .with_context(|| format!("merging into {}", args.output.display()))?;
+    for t in &report.tunings {
+        super::common::print_tuning(t);
+    }
     println!(
         "wrote {}: {} segments from {} files of {} libraries",
         args.output.display(),
@@ -39,9 +45,5 @@ pub fn run(globals: &super::Globals, args: &MergeArgs) -> anyhow::Result<()> {
         report.sources,
         args.inputs.len()
     );
-    if !args.no_tune {
-        let backend = super::open_backend(globals.backend)?;
-        super::index::tune_written(&backend, &args.output)?;
-    }
     Ok(())
 }

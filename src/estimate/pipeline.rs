@@ -237,6 +237,18 @@ impl<'a, B: Backend> HandIndex<'a, B> {
         let members: Vec<u32> = (0..library.len() as u32)
             .filter(|&i| library.segments[i as usize].side == side)
             .collect();
+        Self::of_segments(backend, library, side, position_weight, members)
+    }
+
+    /// As [`HandIndex::new`], over `members` only (sorted library indices of the hand's
+    /// segments): a part of the library, with the rest never read.
+    pub fn of_segments(
+        backend: &'a B,
+        library: &'a Library,
+        side: HandSide,
+        position_weight: f32,
+        members: Vec<u32>,
+    ) -> Result<Self, EstimateError> {
         if members.is_empty() {
             return Err(super::model::ModelError::NoSegments { side }.into());
         }

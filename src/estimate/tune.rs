@@ -30,6 +30,10 @@ pub struct TuneOptions {
     /// error (or it is not lively itself): the held-out units are a sample, and small
     /// differences between settings are noise there.
     pub margin: f32,
+    /// Library frames the tuning searches at most (see [`tuning_sample`]): its cost grows
+    /// with the library times the scored frames, and a sample of the takes chooses as
+    /// well as all of them on a big library.
+    pub max_frames: usize,
 }
 
 impl Default for TuneOptions {
@@ -42,6 +46,7 @@ impl Default for TuneOptions {
             guard_s: 1.0,
             speed_range: (0.6, 1.5),
             margin: 0.03,
+            max_frames: 20_000,
         }
     }
 }
@@ -76,6 +81,10 @@ pub struct FrameTuning {
     /// Units and frames scored.
     pub units: usize,
     pub frames: usize,
+    /// Library frames searched (the kept ones, or a sample of their takes when they are
+    /// more than [`TuneOptions::max_frames`]).
+    #[serde(default)]
+    pub library_frames: usize,
     /// The library's mean pose on the same frames (the static baseline), degrees.
     pub mean_pose_deg: f32,
     /// Every candidate, in the order tried.
@@ -133,6 +142,14 @@ pub fn tune_frames<B: Backend>(
     options: &TuneOptions,
 ) -> Result<FrameTuning, EstimateError> {
     let windows = candidate_windows(&base.window);
+    let kept_segments: Vec<u32> = index
+        .members()
+        .iter()
+        .copied()
+        .filter(|&g| keeps(g))
+        .collect();
+    let sample = tuning_sample(index.library(), &kept_segments, options.max_frames);
+    let keeps = |g: u32| sample.binary_search(&g).is_ok();
     let first = index.library_frames(&windows[0])?;
     let kept: Vec<bool> = first.segment.iter().map(|&g| keeps(g)).collect();
     let (held_out, unit_of_row) = held_out_units(&first, &kept, options);
@@ -143,6 +160,7 @@ pub fn tune_frames<B: Backend>(
         held_out,
         units: 0,
         frames: 0,
+        library_frames: kept.iter().filter(|&&k| k).count(),
         mean_pose_deg: 0.0,
         trials: Vec::new(),
     };
@@ -272,15 +290,30 @@ pub fn tune_library<B: Backend>(
         if !library.segments.iter().any(|s| s.side == side) {
             continue;
         }
-        let index = HandIndex::new(backend, library, side, 0.0)?;
-        tunings.push(tune_frames(
-            &index,
-            base,
-            |_| true,
-            &TuneOptions::default(),
-        )?);
+        // Only the sample is read: a big library's finger motion stays on disk.
+        let options = TuneOptions::default();
+        let members: Vec<u32> = (0..library.len() as u32)
+            .filter(|&g| library.segments[g as usize].side == side)
+            .collect();
+        let sample = tuning_sample(library, &members, options.max_frames);
+        let index = HandIndex::of_segments(backend, library, side, 0.0, sample)?;
+        tunings.push(tune_frames(&index, base, |_| true, &options)?);
     }
     library.build.frame_tuning = tunings.clone();
+    Ok(tunings)
+}
+
+/// [`tune_library`] on the library file at `path`, storing the choices in it in place:
+/// for a library that is not in place yet (see
+/// [`crate::library::writer::LibraryWriter::finish_with`]), so that the finger motion is
+/// neither copied nor read beyond the tuning's sample.
+pub fn tune_library_file<B: Backend>(
+    backend: &B,
+    path: &std::path::Path,
+) -> Result<Vec<FrameTuning>, EstimateError> {
+    let mut library = crate::library::Library::load(path)?;
+    let tunings = tune_library(backend, &mut library, FrameOptions::default())?;
+    library.store_tables_in_place()?;
     Ok(tunings)
 }
 
@@ -358,6 +391,55 @@ fn held_out_units(
         })
         .collect();
     (held_out, unit_of_row)
+}
+
+/// Takes a sampled library keeps at least (when it has them), so that the tuning still
+/// holds out whole takes.
+const MIN_SAMPLE_TAKES: usize = 16;
+
+/// The segments of `kept` (sorted library indices of one hand) the tuning searches: all
+/// of them when they hold at most `max_frames` frames; else takes spread evenly over the
+/// library (at least [`MIN_SAMPLE_TAKES`] of them where there are), each with its leading
+/// segments up to an equal share of `max_frames`. The tuning's cost then stays bounded
+/// however big the library grows.
+pub fn tuning_sample(
+    library: &crate::library::Library,
+    kept: &[u32],
+    max_frames: usize,
+) -> Vec<u32> {
+    let frames = |g: u32| library.segments[g as usize].frames();
+    let total: usize = kept.iter().map(|&g| frames(g)).sum();
+    if total <= max_frames {
+        return kept.to_vec();
+    }
+    let mut by_take: BTreeMap<u32, Vec<u32>> = BTreeMap::new();
+    for &g in kept {
+        by_take
+            .entry(library.segments[g as usize].source)
+            .or_default()
+            .push(g);
+    }
+    let takes: Vec<Vec<u32>> = by_take.into_values().collect();
+    let n = takes.len();
+    let wanted = (n * max_frames)
+        .div_ceil(total)
+        .clamp(n.min(MIN_SAMPLE_TAKES), n);
+    let share = (max_frames / wanted).max(1);
+    let mut out = Vec::new();
+    for u in spread(n, wanted) {
+        let mut take = takes[u as usize].clone();
+        take.sort_by_key(|&g| library.segments[g as usize].start);
+        let mut used = 0;
+        for g in take {
+            if used >= share {
+                break;
+            }
+            used += frames(g);
+            out.push(g);
+        }
+    }
+    out.sort_unstable();
+    out
 }
 
 /// `wanted` of `0..n`, spread evenly (all of them when `wanted >= n`).

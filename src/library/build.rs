@@ -593,6 +593,9 @@ pub struct IndexOptions {
     pub resume: bool,
     /// Stop at the first file that cannot be used, and write nothing.
     pub strict: bool,
+    /// Tune the per-frame method on the library before it is put in place (see
+    /// [`crate::estimate::tune::tune_library_file`]).
+    pub tune: bool,
 }
 
 impl Default for IndexOptions {
@@ -602,6 +605,7 @@ impl Default for IndexOptions {
             batch_bytes: 32 << 20,
             resume: false,
             strict: false,
+            tune: false,
         }
     }
 }
@@ -613,6 +617,8 @@ pub struct IndexProgress {
     pub files_total: usize,
     pub bytes_done: u64,
     pub bytes_total: u64,
+    /// Every file is stored; the per-frame method is being tuned on the library.
+    pub tuning: bool,
 }
 
 /// What a streamed index run did.
@@ -638,6 +644,8 @@ pub struct IndexReport {
     pub written: bool,
     /// What `BuildOptions::read` let through, for the files read in this run.
     pub read_warnings: Vec<ReadWarning>,
+    /// The per-frame tuning stored in the library, per hand (with `IndexOptions::tune`).
+    pub tunings: Vec<crate::estimate::tune::FrameTuning>,
 }
 
 impl IndexReport {
@@ -686,6 +694,8 @@ pub enum IndexError {
     Engine(#[from] EngineError),
     #[error("{} (--strict: nothing written)", .0.message)]
     Strict(Skip),
+    #[error("tuning the per-frame method: {0}")]
+    Tune(#[from] crate::estimate::pipeline::EstimateError),
 }
 
 /// What identifies a run, so that `resume` only continues the same one.
@@ -763,6 +773,7 @@ pub fn index_files<B: Backend>(
         files_total: files.len(),
         bytes_done: 0,
         bytes_total: batches.iter().map(|b| b.1).sum(),
+        tuning: false,
     };
     progress(state);
     type Analysed = Vec<(PathBuf, AnalysedFile)>;
@@ -828,7 +839,16 @@ pub fn index_files<B: Backend>(
         writer.abandon();
         return Ok(report);
     }
-    writer.finish()?;
+    if options.tune {
+        state.tuning = true;
+        progress(state);
+        writer.finish_with(|partial| -> Result<(), IndexError> {
+            report.tunings = crate::estimate::tune::tune_library_file(backend, partial)?;
+            Ok(())
+        })?;
+    } else {
+        writer.finish()?;
+    }
     report.written = true;
     Ok(report)
 }

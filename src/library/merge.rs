@@ -26,19 +26,29 @@ pub enum MergeError {
     },
     #[error("no libraries to merge")]
     Empty,
+    #[error("tuning the per-frame method: {0}")]
+    Tune(#[from] crate::estimate::pipeline::EstimateError),
 }
 
 /// What [`merge_libraries`] wrote.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct MergeReport {
     pub sources: usize,
     pub segments: usize,
+    /// The per-frame tuning stored in the merged library, per hand (when it was tuned).
+    pub tunings: Vec<crate::estimate::tune::FrameTuning>,
 }
 
 /// Merges the libraries `parts` (built alike from disjoint inputs) into `out`: sources in
 /// path order, each with its segments in stored order, finger motion copied (and checked)
 /// segment by segment, so memory holds one part's wrist data at a time plus the tables.
-pub fn merge_libraries(parts: &[PathBuf], out: &Path) -> Result<MergeReport, MergeError> {
+/// With `tune`, the per-frame method is tuned on the merged library on that backend
+/// before it is put in place (as `index` does).
+pub fn merge_libraries<B: crate::engine::Backend>(
+    parts: &[PathBuf],
+    out: &Path,
+    tune: Option<&B>,
+) -> Result<MergeReport, MergeError> {
     let libs: Vec<Library> = parts
         .iter()
         .map(|p| Library::load(p))
@@ -132,6 +142,13 @@ pub fn merge_libraries(parts: &[PathBuf], out: &Path) -> Result<MergeReport, Mer
         }
     }
     report.sources = order.len();
-    writer.finish()?;
+    drop(libs);
+    match tune {
+        Some(backend) => writer.finish_with(|partial| -> Result<(), MergeError> {
+            report.tunings = crate::estimate::tune::tune_library_file(backend, partial)?;
+            Ok(())
+        })?,
+        None => writer.finish()?,
+    }
     Ok(report)
 }

@@ -90,6 +90,8 @@ enum FingerStore {
         path: PathBuf,
         offset: u64,
         quats: u64,
+        /// The section's checksum, from the section table.
+        hash: u64,
     },
 }
 
@@ -517,6 +519,7 @@ impl Library {
                 path,
                 offset,
                 quats,
+                ..
             } => {
                 if s.fingers_start + count as u64 > *quats {
                     return Err(LibraryError::Invalid {
@@ -605,6 +608,42 @@ impl Library {
         })?;
         out.commit()?;
         Ok(())
+    }
+
+    /// Rewrites the tables of the file this library was opened from with its present
+    /// metadata (e.g. new build settings), leaving the finger motion where it is: no copy
+    /// of the (large) finger section, but not atomic either, so only for a file that is
+    /// not in place yet (a [`writer::LibraryWriter`]'s work file before its rename).
+    pub fn store_tables_in_place(&self) -> Result<(), LibraryError> {
+        let FingerStore::File {
+            path, quats, hash, ..
+        } = &self.fingers
+        else {
+            return Err(LibraryError::Invalid {
+                path: PathBuf::new(),
+                detail: "a library built in memory has no file to store its tables in".into(),
+            });
+        };
+        let write_err = |source| {
+            LibraryError::Write(WriteError {
+                path: path.clone(),
+                source,
+            })
+        };
+        let mut file = std::fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(write_err)?;
+        let fingers = (quats * std::mem::size_of::<Quat>() as u64, *hash);
+        write_tail(
+            &mut file,
+            &self.meta(),
+            &self.segments,
+            &mut MemoryWrist(self),
+            fingers,
+        )
+        .and_then(|()| file.sync_all())
+        .map_err(write_err)
     }
 
     /// Opens a library file: checks magic, version, length and checksums, and reads all
@@ -712,7 +751,7 @@ impl Library {
         let orientations: Vec<Quat> =
             pod_vec(&read_section(&mut file, 2)?, path, "wrist orientations")?;
         let positions: Vec<Vec3> = pod_vec(&read_section(&mut file, 3)?, path, "wrist positions")?;
-        let (f_offset, f_length, _, _) = entries[4];
+        let (f_offset, f_length, f_hash, _) = entries[4];
         if !f_length.is_multiple_of(16) {
             return Err(LibraryError::Invalid {
                 path: p(),
@@ -746,6 +785,7 @@ impl Library {
                 path: p(),
                 offset: f_offset,
                 quats: f_length / 16,
+                hash: f_hash,
             },
         })
     }

@@ -582,7 +582,18 @@ impl LibraryWriter {
     }
 
     /// Writes the tables, renames the library into place and removes the journal.
-    pub fn finish(mut self) -> Result<(), LibraryError> {
+    pub fn finish(self) -> Result<(), LibraryError> {
+        self.finish_with(|_| Ok(()))
+    }
+
+    /// As [`LibraryWriter::finish`], running `before_rename` on the complete library while
+    /// it is still the work file (to change it without copying it, e.g. to store the
+    /// tuning, see [`super::Library::store_tables_in_place`]). When it fails nothing is
+    /// renamed (and the work files of a resumable writer stay for `resume`).
+    pub fn finish_with<E: From<LibraryError>>(
+        mut self,
+        before_rename: impl FnOnce(&Path) -> Result<(), E>,
+    ) -> Result<(), E> {
         self.commit()?;
         let io_d = write_err(&self.data_path);
         let mut data = self.data.get_ref().try_clone().map_err(&io_d)?;
@@ -610,6 +621,8 @@ impl LibraryWriter {
         )
         .map_err(&io_d)?;
         data.sync_all().map_err(&io_d)?;
+        drop(data);
+        before_rename(&self.data_path)?;
         std::fs::rename(&self.data_path, &self.out).map_err(write_err(&self.out))?;
         let _ = std::fs::remove_file(&self.journal_path);
         fsutil::unregister_temp(&self.data_path);
