@@ -6,46 +6,18 @@
 //! no stray files; an interrupted index `--resume`s to the very library an uninterrupted
 //! run writes; shards merge to the one-go library. Libraries are compared byte for byte.
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
+
+mod cli_support;
+use cli_support::{code, fmgpu, fmgpu_cmd, mini_path as mini, text};
+
+fn temp_dir(name: &str) -> PathBuf {
+    cli_support::temp_dir("archive", name)
+}
 use std::time::{Duration, Instant};
-
-fn fmgpu_cmd(args: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_fmgpu"));
-    c.args(["--backend", "cpu"]).args(args);
-    c
-}
-
-fn fmgpu(args: &[&str]) -> Output {
-    fmgpu_cmd(args).output().expect("run fmgpu")
-}
-
-fn mini(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("datasets_mini")
-        .join(rel)
-}
 
 fn s(p: &Path) -> String {
     p.to_string_lossy().into_owned()
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("fmgpu-archive-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn code(o: &Output) -> Option<i32> {
-    o.status.code()
 }
 
 /// The first `n` gesture clips of the mini dataset, copied into `dir`, and a labels CSV

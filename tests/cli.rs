@@ -2,37 +2,12 @@
 //! eval, and clear, non-zero exits on bad input that leave no half-written file behind.
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn fmgpu(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fmgpu"))
-        .args(["--backend", "cpu"])
-        .args(args)
-        .output()
-        .expect("run fmgpu")
-}
-
-fn mini(rel: &str) -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("datasets_mini")
-        .join(rel)
-        .to_string_lossy()
-        .into_owned()
-}
+mod cli_support;
+use cli_support::{fmgpu, mini, text};
 
 fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("fmgpu-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
+    cli_support::temp_dir("cli", name)
 }
 
 #[test]

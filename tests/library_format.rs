@@ -67,6 +67,7 @@ fn sample_library(n: usize, seed: u64) -> Library {
             held_out: fmgpu::estimate::tune::HeldOut::Block,
             units: 3,
             frames: 900,
+            library_frames: 4000,
             mean_pose_deg: 12.5,
             trials: Vec::new(),
         }],

@@ -5,7 +5,7 @@
 //! backend's nearest-neighbour search, and their finger poses are averaged in quaternion
 //! space and lightly smoothed over time. This module holds the host side: the window
 //! features, their scaling, pose averaging and smoothing.
-use super::stats::slerp;
+use super::stats::{normalized_or, slerp};
 use crate::engine::{Backend, EngineError, Points};
 use crate::library::{Library, LibraryError};
 use crate::motion::analysis::HandTake;
@@ -218,11 +218,7 @@ pub fn average_pose<'p>(
         }
     }
     for (o, a) in out.iter_mut().zip(acc) {
-        *o = if a.length_squared() > 1e-12 {
-            Quat::from_vec4(a.normalize())
-        } else {
-            Quat::IDENTITY
-        };
+        *o = normalized_or(a, Quat::IDENTITY);
     }
 }
 
@@ -250,11 +246,7 @@ pub fn smooth_rotations(rotations: &[Quat], joints: usize, sigma_frames: f32) ->
                 let v = if v.dot(center) < 0.0 { -v } else { v };
                 acc += v * kernel[t.abs_diff(u)];
             }
-            out[t * joints + j] = if acc.length_squared() > 1e-12 {
-                Quat::from_vec4(acc.normalize())
-            } else {
-                rotations[t * joints + j]
-            };
+            out[t * joints + j] = normalized_or(acc, rotations[t * joints + j]);
         }
     }
     out
@@ -935,10 +927,21 @@ impl<B: Backend> FrameFit<B> {
     /// by inverse distance, then smoothed over `smoothing_s`), `frames × joints` in the
     /// working layout.
     pub fn poses(&self, neighbours: &FrameNeighbours, k: usize, smoothing_s: f32) -> Vec<Quat> {
+        self.poses_at(neighbours, k, smoothing_s, &self.confidences(neighbours))
+    }
+
+    /// [`FrameFit::poses`] with the frames' [`FrameFit::confidences`] given.
+    fn poses_at(
+        &self,
+        neighbours: &FrameNeighbours,
+        k: usize,
+        smoothing_s: f32,
+        confidences: &[f32],
+    ) -> Vec<Quat> {
         let joints = self.frames.layout.joints.len();
         let n = neighbours.found.len();
         let mut rotations = vec![Quat::IDENTITY; n * joints];
-        let confidence = self.options.confidence;
+        let fall_back = self.options.confidence.is_on() && self.distance_scale > 0.0;
         for (t, row) in neighbours.found.iter().enumerate() {
             let pose = &mut rotations[t * joints..(t + 1) * joints];
             average_pose(
@@ -948,10 +951,8 @@ impl<B: Backend> FrameFit<B> {
                 joints,
                 pose,
             );
-            if let (true, Some(&(nearest, squared))) =
-                (confidence.is_on() && self.distance_scale > 0.0, row.first())
-            {
-                let c = self.confidence_of(nearest, squared);
+            if fall_back && !row.is_empty() {
+                let c = confidences[t];
                 for (q, &m) in pose.iter_mut().zip(&self.mean_pose) {
                     *q = slerp(m, *q, c);
                 }
@@ -995,9 +996,10 @@ impl<B: Backend> FrameFit<B> {
         let neighbours = self.neighbours(backend, take, classes, k)?;
         let mut votes = self.votes(library, &neighbours, k);
         votes.resize(take.segments.len(), Votes::default());
+        let confidence = self.confidences(&neighbours);
         Ok(FrameEstimate {
-            rotations: self.poses(&neighbours, k, self.options.smoothing_s),
-            confidence: self.confidences(&neighbours),
+            rotations: self.poses_at(&neighbours, k, self.options.smoothing_s, &confidence),
+            confidence,
             votes,
         })
     }

@@ -306,13 +306,7 @@ pub fn blended_fingers(
     }
     Ok(acc
         .into_iter()
-        .map(|v| {
-            if v.length_squared() > 1e-12 {
-                Quat::from_vec4(v.normalize())
-            } else {
-                Quat::IDENTITY
-            }
-        })
+        .map(|v| super::stats::normalized_or(v, Quat::IDENTITY))
         .collect())
 }
 

@@ -36,6 +36,16 @@ pub fn angle_between(a: Quat, b: Quat) -> f32 {
     4.0 * (a - b).length().atan2((a + b).length())
 }
 
+/// A sum of (sign-aligned, weighted) unit quaternions as a rotation: normalised, or
+/// `fallback` when the sum is (nearly) zero and has no direction.
+pub fn normalized_or(sum: glam::Vec4, fallback: Quat) -> Quat {
+    if sum.length_squared() > 1e-12 {
+        Quat::from_vec4(sum.normalize())
+    } else {
+        fallback
+    }
+}
+
 /// The mean rotation of a set of unit quaternions: sign-aligned to a running reference
 /// and normalised, refined once against the first estimate so the result does not depend
 /// on which member came first. `None` for an empty set.

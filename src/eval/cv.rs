@@ -14,7 +14,9 @@ use crate::estimate::pipeline::{
     TakeEstimate,
 };
 use crate::estimate::retrieve::{align, blended_fingers, AlignedRetrieval};
-use crate::estimate::stats::{angle_between, finger_error, turning, FeatureRow, FEATURE_NAMES};
+use crate::estimate::stats::{
+    angle_between, finger_error, normalized_or, turning, FeatureRow, FEATURE_NAMES,
+};
 use crate::estimate::tune::{tune_frames, FrameTuning, TuneOptions};
 use crate::library::{Library, LibraryError, LibraryTake};
 use crate::mocap::hand::HandSide;
@@ -1204,13 +1206,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             }
             let pose: Vec<Quat> = mean
                 .iter()
-                .map(|v| {
-                    if v.length_squared() > 1e-12 {
-                        Quat::from_vec4(v.normalize())
-                    } else {
-                        Quat::IDENTITY
-                    }
-                })
+                .map(|v| normalized_or(*v, Quat::IDENTITY))
                 .collect();
             let predicted: Vec<Quat> = (0..truth.len()).map(|x| pose[x % j]).collect();
             tallies[i_mean].add_fingers(g, &predicted, &truth, j);
@@ -1381,13 +1377,7 @@ impl OracleBounds {
             .map(|(&l, sum)| {
                 let mean = sum
                     .iter()
-                    .map(|v| {
-                        if v.length_squared() > 1e-12 {
-                            Quat::from_vec4(v.normalize())
-                        } else {
-                            Quat::IDENTITY
-                        }
-                    })
+                    .map(|v| normalized_or(*v, Quat::IDENTITY))
                     .collect();
                 (l, [vec![Quat::IDENTITY; sum.len()], mean])
             })
