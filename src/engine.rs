@@ -655,7 +655,7 @@ pub const MAX_KNN_K: usize = 64;
 /// The index of an empty heap slot (`NONE` in knn.wgsl): both backends' heaps start so.
 pub const KNN_NONE: u32 = u32::MAX;
 
-/// References per candidate mask (`SUB` in knn.wgsl), in both backends' inner loops.
+/// References per candidate mask (`SUB` in knn.wgsl), in the GPU kernel's inner loop.
 pub const KNN_SUB: usize = 32;
 
 /// Points padded with zeros to whole vec4s, as both backends store them: zeros add

@@ -1,52 +1,77 @@
-//! CPU mirror of `shaders/knn.wgsl`: a work item takes a tile of queries (a workgroup)
-//! and walks the references in masks of [`SUB`], four distances at a time, marking those
-//! that come before the heap's root and then offering the marked ones in order to the
-//! shader's max-heap (same arithmetic, same (distance, index) order, same sift), so both
-//! backends keep the same heaps; [`merge_best`] turns a heap into the sorted answer.
+//! CPU mirror of `shaders/knn.wgsl`: every pair's distance is summed as the shader sums
+//! it (four running lane sums over the padded vec4 chunks, then (x + y) + (z + w)), the
+//! kept candidates go through the shader's max-heap (same (distance, index) order, same
+//! sift), and [`merge_best`] turns a heap into the sorted answer. The k smallest under that
+//! total order are one set whatever the visiting order, so the CPU is free to visit the
+//! references its own way: transposed in blocks of [`LANES`] (one reference per vector
+//! lane), [`QUERIES`] queries against a block at a time, compiled for AVX-512, AVX2 or
+//! baseline x86-64 and chosen at run time.
 use rayon::prelude::*;
 
 use crate::engine::{
-    merge_best, padded_rows, Neighbor, PointSet, Points, KNN_NONE as NONE, KNN_SUB as SUB,
-    MAX_KNN_K,
+    merge_best, padded_rows, Neighbor, PointSet, Points, KNN_NONE as NONE, MAX_KNN_K,
 };
 
-/// Queries per work item (a workgroup of the shader).
+/// References per block: one per lane of a 512-bit register (two AVX2 registers, four SSE
+/// ones), each lane summing its own reference's distance.
+const LANES: usize = 16;
+/// Queries whose distances to one block are computed together, so that each reference
+/// value loaded serves several queries: 4 queries × 4 lane sums are 16 of AVX-512's 32
+/// registers. AVX2 (16 registers of 8 lanes) and SSE2 would spill them, so they take one.
+const QUERIES: usize = 4;
+/// Queries per parallel work item.
 const TILE_QUERIES: usize = 32;
-/// References a work item walks before moving to the next query: 256 of 48 values are
-/// 48 KiB, which stay in L2 while the tile's queries sweep them (the shader's window).
-const TILE_REFS: usize = 256;
-/// References whose distances to one query are computed together (four, as in the
-/// shader), so that their sums overlap.
-const BLOCK: usize = 4;
+/// References a work item's queries sweep before moving on: 1,024 of 52 values are
+/// 208 KiB, which stay in L2 while the tile's queries sweep them.
+const TILE_REFS: usize = 1024;
 
-/// A point set as the CPU backend keeps it: padded rows and a group per point.
+/// A point set as the CPU backend keeps it: transposed blocks and a group per point.
 #[derive(Debug)]
 pub struct CpuPointRefs {
     dim: usize,
     d4: usize,
-    rows: Vec<[f32; 4]>,
+    len: usize,
+    /// `[block][chunk * 4 + x][lane]`: value x of chunk `chunk` of reference
+    /// `block * LANES + lane`; zeros past the last reference.
+    blocks: Vec<[f32; LANES]>,
+    /// Per reference, padded to whole blocks (the padding is masked out by index).
     groups: Vec<u32>,
 }
 
 impl CpuPointRefs {
     pub(crate) fn new(points: &Points, groups: &[u32]) -> Self {
         let (d4, rows) = padded_rows(points);
+        let len = points.len();
+        let nb = len.div_ceil(LANES);
+        let mut blocks = vec![[0.0f32; LANES]; nb * d4 * 4];
+        for (i, row) in rows.chunks_exact(d4.max(1)).enumerate().take(len) {
+            let block = &mut blocks[(i / LANES) * d4 * 4..][..d4 * 4];
+            for (c, v) in row.iter().enumerate() {
+                for x in 0..4 {
+                    block[c * 4 + x][i % LANES] = v[x];
+                }
+            }
+        }
+        let mut padded = groups.to_vec();
+        padded.resize(nb * LANES, 0);
         CpuPointRefs {
             dim: points.dim(),
             d4,
-            rows,
-            groups: groups.to_vec(),
+            len,
+            blocks,
+            groups: padded,
         }
     }
 
-    fn row(&self, i: usize) -> &[[f32; 4]] {
-        &self.rows[i * self.d4..(i + 1) * self.d4]
+    /// Block `b`'s values, `d4 * 4` rows of [`LANES`].
+    fn block(&self, b: usize) -> &[[f32; LANES]] {
+        &self.blocks[b * self.d4 * 4..(b + 1) * self.d4 * 4]
     }
 }
 
 impl PointSet for CpuPointRefs {
     fn len(&self) -> usize {
-        self.groups.len()
+        self.len
     }
 
     fn dim(&self) -> usize {
@@ -68,22 +93,31 @@ pub fn distance(q: &[[f32; 4]], r: &[[f32; 4]]) -> f32 {
     (acc[0] + acc[1]) + (acc[2] + acc[3])
 }
 
-/// [`distance`] of one query to `B` references at once, each pair with the same
-/// arithmetic in the same order.
+/// [`distance`] of `Q` queries to the [`LANES`] references of one block (from
+/// [`CpuPointRefs::block`]), each pair with the same arithmetic in the same order: the
+/// lane sums of a pair sit in lane `l` of four accumulators, so plain array code becomes
+/// vector code (no FMA: a fused multiply-add would round differently from the shader).
 #[inline(always)]
-fn distances<const B: usize>(q: &[[f32; 4]], r: [&[[f32; 4]]; B]) -> [f32; B] {
-    let d4 = q.len();
-    let r: [&[[f32; 4]]; B] = r.map(|s| &s[..d4]);
-    let mut acc = [[0.0f32; 4]; B];
-    for c in 0..d4 {
-        for l in 0..B {
-            for x in 0..4 {
-                let e = q[c][x] - r[l][c][x];
-                acc[l][x] += e * e;
+fn block_distances<const Q: usize>(
+    q: [&[[f32; 4]]; Q],
+    block: &[[f32; LANES]],
+) -> [[f32; LANES]; Q] {
+    let d4 = block.len() / 4;
+    let q: [&[[f32; 4]]; Q] = q.map(|s| &s[..d4]);
+    let mut acc = [[[0.0f32; LANES]; 4]; Q];
+    for (c, rows) in block.chunks_exact(4).enumerate() {
+        for x in 0..4 {
+            let r = &rows[x];
+            for j in 0..Q {
+                let v = q[j][c][x];
+                for l in 0..LANES {
+                    let e = v - r[l];
+                    acc[j][x][l] += e * e;
+                }
             }
         }
     }
-    acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]))
+    acc.map(|a| std::array::from_fn(|l| (a[0][l] + a[1][l]) + (a[2][l] + a[3][l])))
 }
 
 /// (d, i) comes before (e, j): nearer, or as near with a smaller index (`before` in
@@ -166,9 +200,20 @@ pub fn knn(
     k: usize,
     exclude: Option<&[u32]>,
 ) -> Vec<Vec<Neighbor>> {
+    let (_, walk) = tile_walkers()[0];
+    knn_with(walk, queries, refs, k, exclude)
+}
+
+/// [`knn`] with a given [`TileWalker`].
+fn knn_with(
+    walk: TileWalker,
+    queries: &Points,
+    refs: &CpuPointRefs,
+    k: usize,
+    exclude: Option<&[u32]>,
+) -> Vec<Vec<Neighbor>> {
     let nq = queries.len();
-    let nr = refs.len();
-    if nq == 0 || nr == 0 {
+    if nq == 0 || refs.len == 0 {
         return vec![Vec::new(); nq];
     }
     let (d4, qrows) = padded_rows(queries);
@@ -177,56 +222,133 @@ pub fn knn(
         .flat_map_iter(|t| {
             let lanes = t * TILE_QUERIES..((t + 1) * TILE_QUERIES).min(nq);
             let mut heaps = vec![Heap::new(k); lanes.len()];
-            for t0 in (0..nr).step_by(TILE_REFS) {
-                let t1 = (t0 + TILE_REFS).min(nr);
-                for (heap, qi) in heaps.iter_mut().zip(lanes.clone()) {
-                    let q = &qrows[qi * d4..(qi + 1) * d4];
-                    walk(heap, q, refs, t0..t1, exclude.map(|e| e[qi]));
-                }
-            }
+            walk(
+                &mut heaps,
+                &qrows[lanes.start * d4..lanes.end * d4],
+                exclude.map(|e| &e[lanes]),
+                refs,
+            );
             heaps.into_iter().map(move |h| merge_best(h.entries(), k))
         })
         .collect()
 }
 
-/// One query's walk over references `range`, as one lane of the shader walks them.
-fn walk(
-    heap: &mut Heap,
-    q: &[[f32; 4]],
+/// Walks one tile of queries (`heaps.len()` rows of `qrows`) over every reference.
+type TileWalker = fn(&mut [Heap], &[[f32; 4]], Option<&[u32]>, &CpuPointRefs);
+
+/// The [`walk_tile`]s this CPU runs, widest first (the features are detected once and
+/// cached by std).
+fn tile_walkers() -> Vec<(&'static str, TileWalker)> {
+    let mut all: Vec<(&'static str, TileWalker)> = Vec::new();
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            all.push(("avx512f", |h, q, e, r| {
+                // SAFETY: listed only when the CPU has AVX-512F, all this code needs.
+                unsafe { walk_tile_avx512(h, q, e, r) }
+            }));
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            all.push(("avx2", |h, q, e, r| {
+                // SAFETY: listed only when the CPU has AVX2, all this code needs.
+                unsafe { walk_tile_avx2(h, q, e, r) }
+            }));
+        }
+    }
+    all.push(("baseline", walk_tile::<1>));
+    all
+}
+
+/// [`walk_tile`] compiled for AVX-512F (not FMA: see [`block_distances`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn walk_tile_avx512(
+    heaps: &mut [Heap],
+    qrows: &[[f32; 4]],
+    exclude: Option<&[u32]>,
     refs: &CpuPointRefs,
-    range: std::ops::Range<usize>,
-    exclude: Option<u32>,
 ) {
-    for u0 in range.clone().step_by(SUB) {
-        let m = SUB.min(range.end - u0);
-        let mut dist = [0.0f32; SUB];
-        let mut bits = 0u32;
-        let (wd, wi) = heap.root();
-        for r in (0..m).step_by(BLOCK) {
-            // Four references at once, like the shader (the last block may be partial).
-            let d: [f32; BLOCK] = if r + BLOCK <= m {
-                distances::<BLOCK>(q, std::array::from_fn(|b| refs.row(u0 + r + b)))
-            } else {
-                std::array::from_fn(|b| match r + b < m {
-                    true => distance(q, refs.row(u0 + r + b)),
-                    false => f32::INFINITY,
-                })
-            };
-            for (x, &d) in d.iter().enumerate() {
-                let rr = r + x;
-                dist[rr] = d;
-                let kept = rr < m && exclude != Some(refs.groups[(u0 + rr).min(range.end - 1)]);
-                if kept && before(d, (u0 + rr) as u32, wd, wi) {
-                    bits |= 1 << rr;
+    walk_tile::<QUERIES>(heaps, qrows, exclude, refs)
+}
+
+/// [`walk_tile`] compiled for AVX2 (not FMA: see [`block_distances`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn walk_tile_avx2(
+    heaps: &mut [Heap],
+    qrows: &[[f32; 4]],
+    exclude: Option<&[u32]>,
+    refs: &CpuPointRefs,
+) {
+    walk_tile::<1>(heaps, qrows, exclude, refs)
+}
+
+/// One tile of queries over every reference, `Q` queries per block at a time (the last
+/// few one at a time), a window of [`TILE_REFS`] at a time. Inlined into each
+/// target-feature wrapper, so that each gets its own vector code.
+#[inline(always)]
+fn walk_tile<const Q: usize>(
+    heaps: &mut [Heap],
+    qrows: &[[f32; 4]],
+    exclude: Option<&[u32]>,
+    refs: &CpuPointRefs,
+) {
+    let d4 = refs.d4;
+    let nb = refs.len.div_ceil(LANES);
+    let full = heaps.len() / Q * Q;
+    for b0 in (0..nb).step_by(TILE_REFS / LANES) {
+        let blocks = b0..(b0 + TILE_REFS / LANES).min(nb);
+        for j0 in (0..full).step_by(Q) {
+            let q: [&[[f32; 4]]; Q] = std::array::from_fn(|j| &qrows[(j0 + j) * d4..][..d4]);
+            for b in blocks.clone() {
+                let d = block_distances::<Q>(q, refs.block(b));
+                for (j, d) in d.iter().enumerate() {
+                    offer_block(&mut heaps[j0 + j], d, b, exclude.map(|e| e[j0 + j]), refs);
                 }
             }
         }
-        while bits != 0 {
-            let r = bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            // The root may have moved since the reference was marked.
-            heap.offer(dist[r], (u0 + r) as u32);
+        for j in full..heaps.len() {
+            let q = &qrows[j * d4..][..d4];
+            for b in blocks.clone() {
+                let [d] = block_distances::<1>([q], refs.block(b));
+                offer_block(&mut heaps[j], &d, b, exclude.map(|e| e[j]), refs);
+            }
         }
+    }
+}
+
+/// Offers a query's distances to block `b` to its heap: the references that come before
+/// the heap's root (and are not of the excluded group, nor padding) are marked in one
+/// branch-free pass, then offered in order (rare once the heap is full).
+#[inline(always)]
+fn offer_block(
+    heap: &mut Heap,
+    d: &[f32; LANES],
+    b: usize,
+    exclude: Option<u32>,
+    refs: &CpuPointRefs,
+) {
+    let base = b * LANES;
+    let (wd, wi) = heap.root();
+    let mut bits = 0u32;
+    for (l, &dl) in d.iter().enumerate() {
+        bits |= (before(dl, (base + l) as u32, wd, wi) as u32) << l;
+    }
+    // Padding past the last reference.
+    bits &= u32::MAX >> (32 - LANES.min(refs.len - base));
+    if bits == 0 {
+        return;
+    }
+    if let Some(e) = exclude {
+        for (l, &g) in refs.groups[base..base + LANES].iter().enumerate() {
+            bits &= !(((g == e) as u32) << l);
+        }
+    }
+    while bits != 0 {
+        let l = bits.trailing_zeros() as usize;
+        bits &= bits - 1;
+        // The root may have moved since the reference was marked.
+        heap.offer(d[l], (base + l) as u32);
     }
 }
 
@@ -284,22 +406,100 @@ mod tests {
         );
     }
 
+    /// Seeded points of `dim` values, one row in four a copy of an earlier one, so that
+    /// exact ties occur.
+    fn points(rng: &mut Rng, n: usize, dim: usize) -> Points {
+        let mut data: Vec<f32> = Vec::with_capacity(n * dim);
+        for i in 0..n {
+            if i > 0 && rng.below(4) == 0 {
+                let j = rng.below(i);
+                data.extend_from_within(j * dim..(j + 1) * dim);
+            } else {
+                data.extend((0..dim).map(|_| rng.range_f32(-3.0, 3.0)));
+            }
+        }
+        Points::from_vec(dim, data).unwrap()
+    }
+
     #[test]
     fn blocked_distances_are_the_single_ones_bit_for_bit() {
         let mut rng = Rng::new(11);
-        for d4 in [1usize, 3, 12, 32] {
-            let mut v = || -> Vec<[f32; 4]> {
-                (0..d4)
-                    .map(|_| std::array::from_fn(|_| rng.range_f32(-3.0, 3.0)))
-                    .collect()
-            };
-            let q = v();
-            let rs: Vec<Vec<[f32; 4]>> = (0..BLOCK).map(|_| v()).collect();
-            let block = distances::<BLOCK>(&q, std::array::from_fn(|b| &rs[b][..]));
-            for (b, r) in rs.iter().enumerate() {
-                assert_eq!(block[b].to_bits(), distance(&q, r).to_bits(), "d4 {d4}");
+        for d4 in [1usize, 3, 13, 32] {
+            for n in [1usize, 15, 16, 17, 40] {
+                let (q, r) = (
+                    points(&mut rng, 5, d4 * 4 - 1),
+                    points(&mut rng, n, d4 * 4 - 1),
+                );
+                let (_, qrows) = padded_rows(&q);
+                let (_, rrows) = padded_rows(&r);
+                let refs = CpuPointRefs::new(&r, &vec![0; n]);
+                let qs: [&[[f32; 4]]; 5] = std::array::from_fn(|j| &qrows[j * d4..][..d4]);
+                for b in 0..n.div_ceil(LANES) {
+                    let four = block_distances::<4>(qs[..4].try_into().unwrap(), refs.block(b));
+                    let [one] = block_distances::<1>([qs[4]], refs.block(b));
+                    for l in 0..LANES.min(n - b * LANES) {
+                        let i = b * LANES + l;
+                        let row = &rrows[i * d4..][..d4];
+                        for (j, qj) in qs.iter().enumerate() {
+                            let got = if j < 4 { four[j][l] } else { one[l] };
+                            let want = distance(qj, row);
+                            assert_eq!(
+                                got.to_bits(),
+                                want.to_bits(),
+                                "d4 {d4} n {n} query {j} ref {i}"
+                            );
+                        }
+                    }
+                }
             }
         }
+    }
+
+    #[test]
+    fn knn_is_the_brute_force_sort_by_distance_then_index() {
+        let seed = 23;
+        let mut rng = Rng::new(seed);
+        let mut ties = 0;
+        for case in 0..60 {
+            let dim = 1 + rng.below(60);
+            let (nq, nr) = (1 + rng.below(80), 1 + rng.below(2500));
+            let k = 1 + rng.below(MAX_KNN_K);
+            let (q, r) = (points(&mut rng, nq, dim), points(&mut rng, nr, dim));
+            let groups: Vec<u32> = (0..nr).map(|_| rng.below(5) as u32).collect();
+            let exclude: Vec<u32> = (0..nq).map(|_| rng.below(6) as u32).collect();
+            let exclude = (case % 2 == 1).then_some(&exclude[..]);
+            let (d4, qrows) = padded_rows(&q);
+            let (_, rrows) = padded_rows(&r);
+            let want: Vec<Vec<(f32, u32)>> = (0..nq)
+                .map(|qi| {
+                    let qrow = &qrows[qi * d4..][..d4];
+                    let mut all: Vec<(f32, u32)> = (0..nr)
+                        .filter(|&i| exclude.is_none_or(|e| e[qi] != groups[i]))
+                        .map(|i| (distance(qrow, &rrows[i * d4..][..d4]), i as u32))
+                        .collect();
+                    all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                    all.truncate(k);
+                    ties += all.windows(2).filter(|w| w[0].0 == w[1].0).count();
+                    all
+                })
+                .collect();
+            let refs = CpuPointRefs::new(&r, &groups);
+            // Every variant this CPU runs, not only the one `knn` picks.
+            for (name, walk) in tile_walkers() {
+                let got = knn_with(walk, &q, &refs, k, exclude);
+                for (qi, (got, want)) in got.iter().zip(&want).enumerate() {
+                    let got: Vec<(f32, u32)> = got.iter().map(|n| (n.distance, n.index)).collect();
+                    assert_eq!(
+                        &got, want,
+                        "seed {seed} case {case} {name}: query {qi}, dim {dim}, nr {nr}, k {k}"
+                    );
+                }
+            }
+        }
+        assert!(
+            ties > 100,
+            "seed {seed}: only {ties} ties among the answers"
+        );
     }
 
     #[test]
