@@ -117,7 +117,15 @@ fn block_distances<const Q: usize>(
             }
         }
     }
-    acc.map(|a| std::array::from_fn(|l| (a[0][l] + a[1][l]) + (a[2][l] + a[3][l])))
+    // Plain loops, not `map`/`from_fn`: their closures are not inlined into the
+    // target-feature callers, and would leave the registers for the stack.
+    let mut out = [[0.0f32; LANES]; Q];
+    for j in 0..Q {
+        for l in 0..LANES {
+            out[j][l] = (acc[j][0][l] + acc[j][1][l]) + (acc[j][2][l] + acc[j][3][l]);
+        }
+    }
+    out
 }
 
 /// (d, i) comes before (e, j): nearer, or as near with a smaller index (`before` in
@@ -330,15 +338,17 @@ fn offer_block(
 ) {
     let base = b * LANES;
     let (wd, wi) = heap.root();
+    // Most blocks have no candidate once the heap is full: one vector compare says so
+    // (`<=` keeps every distance `before` could keep).
+    if !d.iter().fold(false, |any, &dl| any | (dl <= wd)) {
+        return;
+    }
     let mut bits = 0u32;
     for (l, &dl) in d.iter().enumerate() {
         bits |= (before(dl, (base + l) as u32, wd, wi) as u32) << l;
     }
     // Padding past the last reference.
     bits &= u32::MAX >> (32 - LANES.min(refs.len - base));
-    if bits == 0 {
-        return;
-    }
     if let Some(e) = exclude {
         for (l, &g) in refs.groups[base..base + LANES].iter().enumerate() {
             bits &= !(((g == e) as u32) << l);
