@@ -4,8 +4,8 @@
 //! sift), and [`merge_best`] turns a heap into the sorted answer. The k smallest under that
 //! total order are one set whatever the visiting order, so the CPU is free to visit the
 //! references its own way: transposed in blocks of [`LANES`] (one reference per vector
-//! lane), [`QUERIES`] queries against a block at a time, compiled for AVX-512, AVX2 or
-//! baseline x86-64 and chosen at run time.
+//! lane), several queries against a block at a time, compiled for AVX-512, AVX2 or
+//! baseline x86-64 (SSE2; the plain build elsewhere) and chosen at run time.
 use rayon::prelude::*;
 
 use crate::engine::{
@@ -15,10 +15,6 @@ use crate::engine::{
 /// References per block: one per lane of a 512-bit register (two AVX2 registers, four SSE
 /// ones), each lane summing its own reference's distance.
 const LANES: usize = 16;
-/// Queries whose distances to one block are computed together, so that each reference
-/// value loaded serves several queries: 4 queries × 4 lane sums are 16 of AVX-512's 32
-/// registers. AVX2 (16 registers of 8 lanes) and SSE2 would spill them, so they take one.
-const QUERIES: usize = 4;
 /// Queries per parallel work item.
 const TILE_QUERIES: usize = 32;
 /// References a work item's queries sweep before moving on: 1,024 of 52 values are
@@ -97,32 +93,34 @@ pub fn distance(q: &[[f32; 4]], r: &[[f32; 4]]) -> f32 {
 /// [`CpuPointRefs::block`]), each pair with the same arithmetic in the same order: the
 /// lane sums of a pair sit in lane `l` of four accumulators, so plain array code becomes
 /// vector code (no FMA: a fused multiply-add would round differently from the shader).
+/// The lanes go `W` at a time, `W` being the register width, so that the `4 × Q`
+/// accumulators fit the registers (and LLVM vectorises the lane loop, not another).
 #[inline(always)]
-fn block_distances<const Q: usize>(
+fn block_distances<const Q: usize, const W: usize>(
     q: [&[[f32; 4]]; Q],
     block: &[[f32; LANES]],
 ) -> [[f32; LANES]; Q] {
-    let d4 = block.len() / 4;
-    let q: [&[[f32; 4]]; Q] = q.map(|s| &s[..d4]);
-    let mut acc = [[[0.0f32; LANES]; 4]; Q];
-    for (c, rows) in block.chunks_exact(4).enumerate() {
-        for x in 0..4 {
-            let r = &rows[x];
-            for j in 0..Q {
-                let v = q[j][c][x];
-                for l in 0..LANES {
-                    let e = v - r[l];
-                    acc[j][x][l] += e * e;
+    let mut out = [[0.0f32; LANES]; Q];
+    for h in (0..LANES).step_by(W) {
+        let mut acc = [[[0.0f32; W]; 4]; Q];
+        for (c, rows) in block.chunks_exact(4).enumerate() {
+            for x in 0..4 {
+                let r = &rows[x][h..h + W];
+                for j in 0..Q {
+                    let v = q[j][c][x];
+                    for l in 0..W {
+                        let e = v - r[l];
+                        acc[j][x][l] += e * e;
+                    }
                 }
             }
         }
-    }
-    // Plain loops, not `map`/`from_fn`: their closures are not inlined into the
-    // target-feature callers, and would leave the registers for the stack.
-    let mut out = [[0.0f32; LANES]; Q];
-    for j in 0..Q {
-        for l in 0..LANES {
-            out[j][l] = (acc[j][0][l] + acc[j][1][l]) + (acc[j][2][l] + acc[j][3][l]);
+        // Plain loops, not `map`/`from_fn`: their closures are not inlined into the
+        // target-feature callers, and would leave the registers for the stack.
+        for j in 0..Q {
+            for l in 0..W {
+                out[j][h + l] = (acc[j][0][l] + acc[j][1][l]) + (acc[j][2][l] + acc[j][3][l]);
+            }
         }
     }
     out
@@ -208,7 +206,11 @@ pub fn knn(
     k: usize,
     exclude: Option<&[u32]>,
 ) -> Vec<Vec<Neighbor>> {
-    let (_, walk) = tile_walkers()[0];
+    let w = tile_walkers();
+    let (_, walk) = w[std::env::var("KNNW")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0)];
     knn_with(walk, queries, refs, k, exclude)
 }
 
@@ -263,7 +265,9 @@ fn tile_walkers() -> Vec<(&'static str, TileWalker)> {
             }));
         }
     }
-    all.push(("baseline", walk_tile::<1>));
+    // 2 queries × 4 sums × 16 lanes are 32 four-lane vectors: 8 of SSE2's 16 registers
+    // at a time, as for AVX2's 8 lanes.
+    all.push(("baseline", walk_tile::<2, 4>));
     all
 }
 
@@ -276,7 +280,9 @@ fn walk_tile_avx512(
     exclude: Option<&[u32]>,
     refs: &CpuPointRefs,
 ) {
-    walk_tile::<QUERIES>(heaps, qrows, exclude, refs)
+    // 4 queries × 4 sums: 16 of the 32 registers, each reference value loaded serving
+    // 4 queries (6 queries measured 2× slower, 2 far slower: LLVM then mis-vectorises).
+    walk_tile::<4, 16>(heaps, qrows, exclude, refs)
 }
 
 /// [`walk_tile`] compiled for AVX2 (not FMA: see [`block_distances`]).
@@ -288,14 +294,15 @@ fn walk_tile_avx2(
     exclude: Option<&[u32]>,
     refs: &CpuPointRefs,
 ) {
-    walk_tile::<1>(heaps, qrows, exclude, refs)
+    // 2 queries × 4 sums: 8 of the 16 registers at a time (8 lanes of 16).
+    walk_tile::<2, 8>(heaps, qrows, exclude, refs)
 }
 
 /// One tile of queries over every reference, `Q` queries per block at a time (the last
 /// few one at a time), a window of [`TILE_REFS`] at a time. Inlined into each
 /// target-feature wrapper, so that each gets its own vector code.
 #[inline(always)]
-fn walk_tile<const Q: usize>(
+fn walk_tile<const Q: usize, const W: usize>(
     heaps: &mut [Heap],
     qrows: &[[f32; 4]],
     exclude: Option<&[u32]>,
@@ -309,7 +316,7 @@ fn walk_tile<const Q: usize>(
         for j0 in (0..full).step_by(Q) {
             let q: [&[[f32; 4]]; Q] = std::array::from_fn(|j| &qrows[(j0 + j) * d4..][..d4]);
             for b in blocks.clone() {
-                let d = block_distances::<Q>(q, refs.block(b));
+                let d = block_distances::<Q, W>(q, refs.block(b));
                 for (j, d) in d.iter().enumerate() {
                     offer_block(&mut heaps[j0 + j], d, b, exclude.map(|e| e[j0 + j]), refs);
                 }
@@ -318,7 +325,7 @@ fn walk_tile<const Q: usize>(
         for j in full..heaps.len() {
             let q = &qrows[j * d4..][..d4];
             for b in blocks.clone() {
-                let [d] = block_distances::<1>([q], refs.block(b));
+                let [d] = block_distances::<1, W>([q], refs.block(b));
                 offer_block(&mut heaps[j], &d, b, exclude.map(|e| e[j]), refs);
             }
         }
@@ -431,33 +438,49 @@ mod tests {
         Points::from_vec(dim, data).unwrap()
     }
 
+    /// A block's distances to 4 queries in every shape the walkers use.
+    fn block_shapes(q: [&[[f32; 4]]; 4], block: &[[f32; LANES]]) -> Vec<[[f32; LANES]; 4]> {
+        let [a, b, c, d] = q;
+        let twos = |w: fn([&[[f32; 4]]; 2], &[[f32; LANES]]) -> [[f32; LANES]; 2]| {
+            let ([p, q], [r, s]) = (w([a, b], block), w([c, d], block));
+            [p, q, r, s]
+        };
+        let ones = |w: fn([&[[f32; 4]]; 1], &[[f32; LANES]]) -> [[f32; LANES]; 1]| {
+            q.map(|x| w([x], block)[0])
+        };
+        vec![
+            block_distances::<4, 16>(q, block),
+            twos(block_distances::<2, 8>),
+            twos(block_distances::<2, 4>),
+            ones(block_distances::<1, 16>),
+            ones(block_distances::<1, 8>),
+            ones(block_distances::<1, 4>),
+        ]
+    }
+
     #[test]
     fn blocked_distances_are_the_single_ones_bit_for_bit() {
         let mut rng = Rng::new(11);
         for d4 in [1usize, 3, 13, 32] {
             for n in [1usize, 15, 16, 17, 40] {
-                let (q, r) = (
-                    points(&mut rng, 5, d4 * 4 - 1),
-                    points(&mut rng, n, d4 * 4 - 1),
-                );
+                let dim = d4 * 4 - rng.below(4);
+                let (q, r) = (points(&mut rng, 4, dim), points(&mut rng, n, dim));
                 let (_, qrows) = padded_rows(&q);
                 let (_, rrows) = padded_rows(&r);
                 let refs = CpuPointRefs::new(&r, &vec![0; n]);
-                let qs: [&[[f32; 4]]; 5] = std::array::from_fn(|j| &qrows[j * d4..][..d4]);
+                let qs: [&[[f32; 4]]; 4] = std::array::from_fn(|j| &qrows[j * d4..][..d4]);
                 for b in 0..n.div_ceil(LANES) {
-                    let four = block_distances::<4>(qs[..4].try_into().unwrap(), refs.block(b));
-                    let [one] = block_distances::<1>([qs[4]], refs.block(b));
-                    for l in 0..LANES.min(n - b * LANES) {
-                        let i = b * LANES + l;
-                        let row = &rrows[i * d4..][..d4];
-                        for (j, qj) in qs.iter().enumerate() {
-                            let got = if j < 4 { four[j][l] } else { one[l] };
-                            let want = distance(qj, row);
-                            assert_eq!(
-                                got.to_bits(),
-                                want.to_bits(),
-                                "d4 {d4} n {n} query {j} ref {i}"
-                            );
+                    for (shape, got) in block_shapes(qs, refs.block(b)).iter().enumerate() {
+                        for l in 0..LANES.min(n - b * LANES) {
+                            let i = b * LANES + l;
+                            for (j, qj) in qs.iter().enumerate() {
+                                let want = distance(qj, &rrows[i * d4..][..d4]);
+                                assert_eq!(
+                                    got[j][l].to_bits(),
+                                    want.to_bits(),
+                                    "d4 {d4} n {n} shape {shape} query {j} ref {i}"
+                                );
+                            }
                         }
                     }
                 }
