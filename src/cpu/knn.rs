@@ -206,11 +206,7 @@ pub fn knn(
     k: usize,
     exclude: Option<&[u32]>,
 ) -> Vec<Vec<Neighbor>> {
-    let w = tile_walkers();
-    let (_, walk) = w[std::env::var("KNNW")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0)];
+    let (_, walk) = tile_walkers()[0];
     knn_with(walk, queries, refs, k, exclude)
 }
 
@@ -440,14 +436,13 @@ mod tests {
 
     /// A block's distances to 4 queries in every shape the walkers use.
     fn block_shapes(q: [&[[f32; 4]]; 4], block: &[[f32; LANES]]) -> Vec<[[f32; LANES]; 4]> {
+        type Shape<const Q: usize> = fn([&[[f32; 4]]; Q], &[[f32; LANES]]) -> [[f32; LANES]; Q];
         let [a, b, c, d] = q;
-        let twos = |w: fn([&[[f32; 4]]; 2], &[[f32; LANES]]) -> [[f32; LANES]; 2]| {
+        let twos = |w: Shape<2>| {
             let ([p, q], [r, s]) = (w([a, b], block), w([c, d], block));
             [p, q, r, s]
         };
-        let ones = |w: fn([&[[f32; 4]]; 1], &[[f32; LANES]]) -> [[f32; LANES]; 1]| {
-            q.map(|x| w([x], block)[0])
-        };
+        let ones = |w: Shape<1>| q.map(|x| w([x], block)[0]);
         vec![
             block_distances::<4, 16>(q, block),
             twos(block_distances::<2, 8>),
@@ -471,12 +466,12 @@ mod tests {
                 let qs: [&[[f32; 4]]; 4] = std::array::from_fn(|j| &qrows[j * d4..][..d4]);
                 for b in 0..n.div_ceil(LANES) {
                     for (shape, got) in block_shapes(qs, refs.block(b)).iter().enumerate() {
-                        for l in 0..LANES.min(n - b * LANES) {
-                            let i = b * LANES + l;
-                            for (j, qj) in qs.iter().enumerate() {
+                        for (j, (got, qj)) in got.iter().zip(qs).enumerate() {
+                            for (l, got) in got.iter().enumerate().take(n - b * LANES) {
+                                let i = b * LANES + l;
                                 let want = distance(qj, &rrows[i * d4..][..d4]);
                                 assert_eq!(
-                                    got[j][l].to_bits(),
+                                    got.to_bits(),
                                     want.to_bits(),
                                     "d4 {d4} n {n} shape {shape} query {j} ref {i}"
                                 );
