@@ -3,7 +3,7 @@
 //! kept candidates go through the shader's max-heap (same (distance, index) order, same
 //! sift), and [`merge_best`] turns a heap into the sorted answer. The k smallest under that
 //! total order are one set whatever the visiting order, so the CPU is free to visit the
-//! references its own way: transposed in blocks of [`LANES`] (one reference per vector
+//! references its own way: transposed in blocks of 16 (one reference per vector
 //! lane), several queries against a block at a time, compiled for AVX-512, AVX2 or
 //! baseline x86-64 (SSE2; the plain build elsewhere) and chosen at run time.
 use rayon::prelude::*;
