@@ -2,7 +2,7 @@
 # Mesa's lavapipe are installed, so the compute shaders have an adapter even on a machine
 # without a GPU.
 if ! command -v cargo >/dev/null; then
-  echo "fmgpu: no Rust toolchain (cargo) found; install Rust 1.87 or newer from https://rustup.rs" \
+  echo "fmgpu: no Rust toolchain (cargo) found; install Rust 1.89 or newer from https://rustup.rs" \
     "(curl --proto '=https' --tlsv1.2 -sSf https://sh.rustup.rs | sh), then run this again" >&2
   exit 1
 fi
