@@ -272,3 +272,31 @@ fn save_is_atomic_and_refuses_inconsistent_segments() {
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn metadata_stored_in_place_gives_the_file_a_fresh_save_writes() {
+    let dir = temp_dir("in-place");
+    let lib = sample_library(12, 5);
+    let (a, b) = (dir.join("a.fmlib"), dir.join("b.fmlib"));
+    lib.save(&a).unwrap();
+    // New build settings, longer and shorter than the stored ones.
+    for sources in [
+        vec!["a much longer source name than before.bvh".to_string(); 2],
+        vec!["x".to_string(); 2],
+    ] {
+        let mut opened = Library::load(&a).unwrap();
+        opened.sources = sources;
+        opened.build.tool_version = "in-place".into();
+        opened.store_meta_in_place().unwrap();
+        drop(opened);
+        let reread = Library::load(&a).unwrap();
+        assert_eq!(reread.build.tool_version, "in-place");
+        // The same bytes as saving the changed library afresh.
+        reread.save(&b).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+        assert_same(&reread, &Library::load(&b).unwrap());
+    }
+    // A library built in memory has no file to store into.
+    assert!(lib.store_meta_in_place().is_err());
+    std::fs::remove_dir_all(&dir).ok();
+}

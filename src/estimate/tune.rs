@@ -313,7 +313,7 @@ pub fn tune_library_file<B: Backend>(
 ) -> Result<Vec<FrameTuning>, EstimateError> {
     let mut library = crate::library::Library::load(path)?;
     let tunings = tune_library(backend, &mut library, FrameOptions::default())?;
-    library.store_tables_in_place()?;
+    library.store_meta_in_place()?;
     Ok(tunings)
 }
 

@@ -90,8 +90,8 @@ enum FingerStore {
         path: PathBuf,
         offset: u64,
         quats: u64,
-        /// The section's checksum, from the section table.
-        hash: u64,
+        /// The file's section table (kind, offset, length, checksum).
+        sections: Vec<Section>,
     },
 }
 
@@ -159,6 +159,9 @@ const SECTION_NAMES: [(u32, &str); 5] = [
     (SECTION_POSITIONS, "wrist positions"),
     (SECTION_FINGERS, "finger motion"),
 ];
+
+/// A section table entry: kind, offset, length, checksum.
+type Section = (u32, u64, u64, u64);
 
 /// Header: magic, version, section count, total length, header checksum.
 const HEADER_LEN: usize = 8 + 4 + 4 + 8 + 8;
@@ -610,18 +613,22 @@ impl Library {
         Ok(())
     }
 
-    /// Rewrites the tables of the file this library was opened from with its present
-    /// metadata (e.g. new build settings), leaving the finger motion where it is: no copy
-    /// of the (large) finger section, but not atomic either, so only for a file that is
-    /// not in place yet (a [`writer::LibraryWriter`]'s work file before its rename).
-    pub fn store_tables_in_place(&self) -> Result<(), LibraryError> {
+    /// Rewrites the metadata (sources, labels, layouts, build settings such as the
+    /// tuning) of the file this library was opened from, in place: the section after the
+    /// others, so nothing else is copied or rewritten (a file of an older layout gets all
+    /// its tables rewritten). Not atomic, so only for a file that is not in place yet (a
+    /// [`writer::LibraryWriter`]'s work file before its rename).
+    pub fn store_meta_in_place(&self) -> Result<(), LibraryError> {
         let FingerStore::File {
-            path, quats, hash, ..
+            path,
+            quats,
+            sections,
+            ..
         } = &self.fingers
         else {
             return Err(LibraryError::Invalid {
                 path: PathBuf::new(),
-                detail: "a library built in memory has no file to store its tables in".into(),
+                detail: "a library built in memory has no file to store its metadata in".into(),
             });
         };
         let write_err = |source| {
@@ -634,16 +641,35 @@ impl Library {
             .write(true)
             .open(path)
             .map_err(write_err)?;
-        let fingers = (quats * std::mem::size_of::<Quat>() as u64, *hash);
-        write_tail(
-            &mut file,
-            &self.meta(),
-            &self.segments,
-            &mut MemoryWrist(self),
-            fingers,
-        )
-        .and_then(|()| file.sync_all())
-        .map_err(write_err)
+        let meta_at = sections.iter().position(|e| e.0 == SECTION_META);
+        let end = sections.iter().map(|e| e.1 + e.2).max().unwrap_or(0);
+        let written = match meta_at {
+            Some(m) if sections[m].1 + sections[m].2 == end => (|| {
+                let meta = serde_json::to_vec(&self.meta()).map_err(io::Error::other)?;
+                let start = sections[m].1;
+                file.seek(SeekFrom::Start(start))?;
+                file.write_all(&meta)?;
+                let total = start + meta.len() as u64;
+                file.set_len(total)?;
+                let mut entries = sections.clone();
+                entries[m] = (SECTION_META, start, meta.len() as u64, checksum(&meta));
+                write_header(&mut file, entries, total)
+            })(),
+            _ => {
+                let fingers = sections
+                    .iter()
+                    .find(|e| e.0 == SECTION_FINGERS)
+                    .map_or((quats * 16, 0), |e| (e.2, e.3));
+                write_tail(
+                    &mut file,
+                    &self.meta(),
+                    &self.segments,
+                    &mut MemoryWrist(self),
+                    fingers,
+                )
+            }
+        };
+        written.and_then(|()| file.sync_all()).map_err(write_err)
     }
 
     /// Opens a library file: checks magic, version, length and checksums, and reads all
@@ -725,10 +751,10 @@ impl Library {
                     detail: format!("bad section table entry for the {name}"),
                 });
             }
-            entries.push((offset, length, hash, name));
+            entries.push((offset, length, hash, name, kind));
         }
         let read_section = |file: &mut File, k: usize| -> Result<Vec<u8>, LibraryError> {
-            let (offset, length, hash, name) = entries[k];
+            let (offset, length, hash, name, _) = entries[k];
             file.seek(SeekFrom::Start(offset)).map_err(io_err)?;
             let mut buf = vec![0u8; length as usize];
             read_fully(file, &mut buf, len, name, path)?;
@@ -751,7 +777,7 @@ impl Library {
         let orientations: Vec<Quat> =
             pod_vec(&read_section(&mut file, 2)?, path, "wrist orientations")?;
         let positions: Vec<Vec3> = pod_vec(&read_section(&mut file, 3)?, path, "wrist positions")?;
-        let (f_offset, f_length, f_hash, _) = entries[4];
+        let (f_offset, f_length, _, _, _) = entries[4];
         if !f_length.is_multiple_of(16) {
             return Err(LibraryError::Invalid {
                 path: p(),
@@ -785,7 +811,7 @@ impl Library {
                 path: p(),
                 offset: f_offset,
                 quats: f_length / 16,
-                hash: f_hash,
+                sections: entries.iter().map(|e| (e.4, e.0, e.1, e.2)).collect(),
             },
         })
     }
@@ -995,14 +1021,15 @@ fn write_tail(
     let mut at = FINGERS_OFFSET + fingers_len;
     file.seek(SeekFrom::Start(at))?;
     let mut w = io::BufWriter::with_capacity(1 << 20, &mut *file);
+    // The metadata last, so that it can be rewritten alone (`store_meta_in_place`).
     let sections: [(u32, u64); 4] = [
-        (SECTION_META, meta.len() as u64),
         (
             SECTION_SEGMENTS,
             (records.len() * std::mem::size_of::<SegmentRecord>()) as u64,
         ),
         (SECTION_ORIENTATIONS, frames * 16),
         (SECTION_POSITIONS, frames * 12),
+        (SECTION_META, meta.len() as u64),
     ];
     for (kind, len) in sections {
         let start = align(at);
@@ -1033,6 +1060,13 @@ fn write_tail(
     w.flush()?;
     drop(w);
     entries.push((SECTION_FINGERS, FINGERS_OFFSET, fingers_len, fingers_hash));
+    file.set_len(at)?;
+    write_header(file, entries, at)
+}
+
+/// Writes the header and the section table for `entries` (kind, offset, length, checksum)
+/// of a library `total` bytes long.
+fn write_header(file: &mut File, mut entries: Vec<Section>, total: u64) -> io::Result<()> {
     // The table lists the sections in kind order, wherever they lie.
     entries.sort_by_key(|e| e.0);
     let mut table = Vec::with_capacity(ENTRY_LEN * entries.len());
@@ -1047,11 +1081,10 @@ fn write_tail(
     header.extend_from_slice(&MAGIC);
     header.extend_from_slice(&VERSION.to_le_bytes());
     header.extend_from_slice(&(entries.len() as u32).to_le_bytes());
-    header.extend_from_slice(&at.to_le_bytes());
+    header.extend_from_slice(&total.to_le_bytes());
     let mut hashed = header.clone();
     hashed.extend_from_slice(&table);
     header.extend_from_slice(&checksum(&hashed).to_le_bytes());
-    file.set_len(at)?;
     file.seek(SeekFrom::Start(0))?;
     file.write_all(&header)?;
     file.write_all(&table)?;

@@ -588,7 +588,7 @@ impl LibraryWriter {
 
     /// As [`LibraryWriter::finish`], running `before_rename` on the complete library while
     /// it is still the work file (to change it without copying it, e.g. to store the
-    /// tuning, see [`super::Library::store_tables_in_place`]). When it fails nothing is
+    /// tuning, see [`super::Library::store_meta_in_place`]). When it fails nothing is
     /// renamed (and the work files of a resumable writer stay for `resume`).
     pub fn finish_with<E: From<LibraryError>>(
         mut self,
