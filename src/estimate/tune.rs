@@ -8,6 +8,7 @@ use super::stats::{finger_error, turning};
 use crate::engine::Backend;
 use crate::mocap::hand::HandSide;
 use glam::Quat;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -239,8 +240,14 @@ pub fn tune_frames<B: Backend>(
             tuning.mean_pose_deg = (sum / n.max(1) as f64) as f32;
         }
         let found = fit.neighbours_of_rows(backend, &scored, &exclude, k_max)?;
-        for k in CANDIDATE_K {
-            for smoothing_s in CANDIDATE_SMOOTHING_S {
+        // The (k, σ) trials read the same neighbours: score them in parallel, kept in order.
+        let settings: Vec<(usize, f32)> = CANDIDATE_K
+            .iter()
+            .flat_map(|&k| CANDIDATE_SMOOTHING_S.iter().map(move |&s| (k, s)))
+            .collect();
+        let trials: Vec<Trial> = settings
+            .par_iter()
+            .map(|&(k, smoothing_s)| {
                 let (mut sum, mut n, mut turned) = (0.0f64, 0usize, 0.0f64);
                 let mut at = 0;
                 for ((_, rows), truth) in spans.iter().zip(&truths) {
@@ -252,7 +259,7 @@ pub fn tune_frames<B: Backend>(
                     n += c;
                     turned += turning(&predicted, joints);
                 }
-                tuning.trials.push(Trial {
+                Trial {
                     window,
                     k,
                     smoothing_s,
@@ -262,9 +269,10 @@ pub fn tune_frames<B: Backend>(
                     } else {
                         0.0
                     },
-                });
-            }
-        }
+                }
+            })
+            .collect();
+        tuning.trials.extend(trials);
     }
     let untuned = tuning.trials.iter().find(|t| t.tries(&base)).copied();
     if let Some(best) = choose(&tuning.trials, untuned, options) {
