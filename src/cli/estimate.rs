@@ -6,10 +6,10 @@ use anyhow::{bail, Context};
 use clap::Args;
 use fmgpu::engine::Backend;
 use fmgpu::estimate::pipeline::Method;
+use fmgpu::estimate::report::HandRecord;
 use fmgpu::library::Library;
 use fmgpu::mocap::find_hands;
 use fmgpu::motion::analysis::{analyze_hand, take_features};
-use serde::Serialize;
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -38,41 +38,6 @@ pub struct EstimateArgs {
     /// Print JSON.
     #[arg(long)]
     json: bool,
-}
-
-/// One segment of `--json` (README, "estimate --json").
-#[derive(Serialize)]
-struct SegmentOut {
-    /// First and last input frame (inclusive).
-    start: usize,
-    end: usize,
-    /// "active" or "passive" (the paper's method; `null` for flat and joerg2012).
-    phase: Option<&'static str>,
-    /// The phase decision's lead over the other phase, in the decision's own units.
-    phase_margin: Option<f32>,
-    /// Active segments: the gesture type (the retrieved segment's).
-    gesture: Option<String>,
-    /// The type scorer's lead of its best type over the runner-up.
-    gesture_margin: Option<f32>,
-    runner_up: Option<String>,
-    /// The best library segment: its source file, frames (inclusive), label and phase.
-    library_source: Option<String>,
-    library_frames: Option<(u32, u32)>,
-    library_label: Option<String>,
-    library_phase: Option<&'static str>,
-    /// Its distance to the input segment: mousas and flat the DTW of Eq. 10 (divided by
-    /// the input's frames), joerg2012 its weighted multi-trajectory cost.
-    dtw_distance: Option<f32>,
-}
-
-#[derive(Serialize)]
-struct HandOut {
-    hand: &'static str,
-    method: &'static str,
-    scorer: Option<&'static str>,
-    /// The per-frame method's settings (tuned on the library, or as given).
-    frames: Option<String>,
-    segments: Vec<SegmentOut>,
 }
 
 pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
@@ -105,41 +70,7 @@ pub fn run(globals: &Globals, args: &EstimateArgs) -> anyhow::Result<()> {
             Err(e) => return Err(e),
         };
         let estimates = estimator.estimate(&take, &features)?;
-        let segments = estimates
-            .segments
-            .iter()
-            .map(|e| {
-                let best = e.retrieved.first();
-                let seg = best.map(|b| &library.segments[b.segment as usize]);
-                let d = e.decision.as_ref();
-                let g = d.and_then(|d| d.gesture);
-                let name = |l: u32| library.labels.get(l as usize).cloned();
-                SegmentOut {
-                    start: e.start,
-                    end: e.end,
-                    // The per-frame method's phase is its neighbours' vote.
-                    phase: (d.is_some() || args.method == Method::Frames).then(|| e.phase.name()),
-                    phase_margin: d.map(|d| d.phase.margin),
-                    gesture: e.gesture.and_then(name),
-                    gesture_margin: g.map(|g| g.margin),
-                    runner_up: g.and_then(|g| g.runner_up).and_then(name),
-                    library_source: seg.map(|s| library.sources[s.source as usize].clone()),
-                    library_frames: seg.map(|s| (s.start, s.end)),
-                    library_label: best
-                        .and_then(|b| library.label_of(b.segment as usize))
-                        .map(str::to_string),
-                    library_phase: seg.map(|s| s.phase.name()),
-                    dtw_distance: best.map(|b| b.distance),
-                }
-            })
-            .collect();
-        out.push(HandOut {
-            hand: side.name(),
-            method: args.method.name(),
-            scorer: estimator.model.as_ref().map(|m| m.scorer.name()),
-            frames: estimator.frames.as_ref().map(|f| f.options.describe()),
-            segments,
-        });
+        out.push(HandRecord::new(&library, &estimator, &estimates));
     }
     if out.is_empty() {
         bail!("{}: no hands to estimate", args.input.display());

@@ -19,7 +19,7 @@ use fmgpu::mocap::{find_hands, write_bvh, Bvh, Hands, ReadOptions, WriteOptions}
 use fmgpu::motion::analysis::{analyze_hand, take_features, AnalysisError, HandTake};
 use fmgpu::motion::fingers::{finger_rotations, HandLayout};
 use fmgpu::motion::retarget::Retarget;
-use fmgpu::synth::{take_motion, write_fingers, Assembly, HandFingers, SynthOptions, Transition};
+use fmgpu::synth::{synthesize, Assembly, SynthOptions, Synthesis, Transition};
 use glam::Quat;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -452,21 +452,16 @@ fn finish<B: Backend>(
     estimates: &[TakeEstimate],
 ) -> anyhow::Result<FileReport> {
     let frames = input.bvh.motion.num_frames;
-    let fps = input.bvh.motion.fps() as f32;
-    let mut assemblies: Vec<(HandSide, Assembly)> = Vec::new();
-    for (take, est) in input.takes.iter().zip(estimates) {
-        let a = take_motion(library, take.side, est, frames, fps, synth)?;
-        assemblies.push((take.side, a));
-    }
-    let fingers: Vec<HandFingers> = assemblies
+    let per_hand: Vec<(HandSide, &TakeEstimate)> = input
+        .takes
         .iter()
-        .map(|(side, a)| HandFingers {
-            side: *side,
-            layout: a.layout.clone(),
-            rotations: a.rotations.clone(),
-        })
+        .zip(estimates)
+        .map(|(take, est)| (take.side, est))
         .collect();
-    let out = write_fingers(&input.bvh, &input.hands, &fingers)?;
+    let Synthesis {
+        assemblies,
+        output: out,
+    } = synthesize(library, &input.bvh, &input.hands, &per_hand, synth)?;
     if let Some(dir) = job.output.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

@@ -7,6 +7,7 @@ pub mod joerg;
 pub mod model;
 pub mod phase;
 pub mod pipeline;
+pub mod report;
 pub mod retrieve;
 pub mod stats;
 pub mod tune;

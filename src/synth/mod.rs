@@ -147,6 +147,45 @@ pub fn take_motion(
     assemble(library, &pieces, frames, fps, layout, options)
 }
 
+/// One input's synthesis: each hand's assembled motion (in the library's working layout)
+/// and the input with those fingers.
+#[derive(Clone, Debug)]
+pub struct Synthesis {
+    pub assemblies: Vec<(HandSide, Assembly)>,
+    pub output: Synthesized,
+}
+
+/// Gives `input` the finger motion of its hands' estimates: each hand's [`take_motion`],
+/// written into a copy of the input by [`write_fingers`]. `fmgpu synth` and the Python
+/// package both synthesise through here.
+pub fn synthesize(
+    library: &crate::library::Library,
+    input: &Bvh,
+    hands: &Hands,
+    estimates: &[(HandSide, &crate::estimate::pipeline::TakeEstimate)],
+    options: &SynthOptions,
+) -> Result<Synthesis, SynthError> {
+    let frames = input.motion.num_frames;
+    let fps = input.motion.fps() as f32;
+    let mut assemblies = Vec::with_capacity(estimates.len());
+    for &(side, estimate) in estimates {
+        assemblies.push((
+            side,
+            take_motion(library, side, estimate, frames, fps, options)?,
+        ));
+    }
+    let fingers: Vec<HandFingers> = assemblies
+        .iter()
+        .map(|(side, a)| HandFingers {
+            side: *side,
+            layout: a.layout.clone(),
+            rotations: a.rotations.clone(),
+        })
+        .collect();
+    let output = write_fingers(input, hands, &fingers)?;
+    Ok(Synthesis { assemblies, output })
+}
+
 /// Finger motion for one hand of an input: `frames × joints` local rotations in `layout`
 /// (an [`Assembly`]'s, i.e. a library hand's).
 #[derive(Clone, Debug)]
