@@ -16,3 +16,24 @@ cargo clippy --release --all-targets -- -D warnings
 RUSTDOCFLAGS="-D warnings" cargo doc --no-deps
 cargo test --release --all-targets "$@"
 cargo test --release --doc
+
+# The Python package (python/, README "Python"): clippy and rustfmt on its crate, then a
+# fresh virtual environment, `pip install ./python` (maturin, the package's build backend,
+# comes from PyPI; the shared target/ reuses fmgpu's build), and its pytest tests, which
+# compare its figures with the CLI's (built here first).
+cargo fmt --manifest-path python/Cargo.toml -- --check
+CARGO_TARGET_DIR="$PWD/target" cargo clippy --release --manifest-path python/Cargo.toml --all-targets -- -D warnings
+cargo build --release --bin fmgpu
+if ! command -v python3 >/dev/null || ! python3 -c "import ensurepip, venv" 2>/dev/null; then
+  echo "fmgpu: installing python3 and python3-venv for the Python package's tests..." >&2
+  SUDO=""
+  if [ "$(id -u)" != "0" ]; then SUDO="sudo"; fi
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq python3 python3-venv >/dev/null
+fi
+rm -rf target/pyenv
+python3 -m venv target/pyenv
+target/pyenv/bin/python -m pip install --quiet --upgrade "pip>=23"
+target/pyenv/bin/python -m pip install --quiet "pytest==9.2.0"
+CARGO_TARGET_DIR="$PWD/target" target/pyenv/bin/python -m pip install --quiet ./python
+target/pyenv/bin/python -m pytest -q python/tests

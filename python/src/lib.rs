@@ -12,7 +12,9 @@ use fmgpu::library::build::{
 };
 use fmgpu::library::Library;
 use fmgpu::mocap::hand::HandSide;
-use fmgpu::mocap::{find_hands, read_bvh_with, write_bvh, Bvh, FrameRate, ReadOptions, WriteOptions};
+use fmgpu::mocap::{
+    find_hands, read_bvh_with, write_bvh, Bvh, FrameRate, ReadOptions, WriteOptions,
+};
 use fmgpu::motion::analysis::{analyze_hand, take_features, HandTake};
 use fmgpu::motion::fingers::{finger_rotations, HandLayout};
 use fmgpu::synth::{synthesize, SynthOptions, Transitions};
@@ -26,13 +28,48 @@ use std::ffi::CString;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-create_exception!(fmgpu, FmgpuError, PyException, "Base class of every fmgpu error.");
-create_exception!(fmgpu, BvhError, FmgpuError, "A BVH file cannot be read or written (the message names the file and line).");
-create_exception!(fmgpu, LibraryError, FmgpuError, "A library cannot be built, read or written.");
-create_exception!(fmgpu, LabelError, FmgpuError, "A labels CSV or regular expression cannot be used (file and line).");
-create_exception!(fmgpu, HandError, FmgpuError, "The hands of a skeleton cannot be found.");
-create_exception!(fmgpu, EstimateError, FmgpuError, "Estimation, synthesis or evaluation failed.");
-create_exception!(fmgpu, BackendError, FmgpuError, "The compute backend cannot be opened or failed.");
+create_exception!(
+    fmgpu,
+    FmgpuError,
+    PyException,
+    "Base class of every fmgpu error."
+);
+create_exception!(
+    fmgpu,
+    BvhError,
+    FmgpuError,
+    "A BVH file cannot be read or written (the message names the file and line)."
+);
+create_exception!(
+    fmgpu,
+    LibraryError,
+    FmgpuError,
+    "A library cannot be built, read or written."
+);
+create_exception!(
+    fmgpu,
+    LabelError,
+    FmgpuError,
+    "A labels CSV or regular expression cannot be used (file and line)."
+);
+create_exception!(
+    fmgpu,
+    HandError,
+    FmgpuError,
+    "The hands of a skeleton cannot be found."
+);
+create_exception!(
+    fmgpu,
+    EstimateError,
+    FmgpuError,
+    "Estimation, synthesis or evaluation failed."
+);
+create_exception!(
+    fmgpu,
+    BackendError,
+    FmgpuError,
+    "The compute backend cannot be opened or failed."
+);
 
 /// Maps a Rust error onto the Python exception class `E`, keeping its whole message.
 fn err<E: pyo3::type_object::PyTypeInfo>(e: impl std::fmt::Display) -> PyErr {
@@ -40,9 +77,7 @@ fn err<E: pyo3::type_object::PyTypeInfo>(e: impl std::fmt::Display) -> PyErr {
 }
 
 fn bad_value(what: &str, given: &str, expected: &str) -> PyErr {
-    pyo3::exceptions::PyValueError::new_err(format!(
-        "{what} {given:?}: expected {expected}"
-    ))
+    pyo3::exceptions::PyValueError::new_err(format!("{what} {given:?}: expected {expected}"))
 }
 
 fn sides(hand: &str) -> PyResult<Vec<HandSide>> {
@@ -56,7 +91,11 @@ fn sides(hand: &str) -> PyResult<Vec<HandSide>> {
 
 fn method(name: &str) -> PyResult<Method> {
     Method::parse(name).ok_or_else(|| {
-        bad_value("method", name, "\"frames\", \"mousas\", \"flat\" or \"joerg2012\"")
+        bad_value(
+            "method",
+            name,
+            "\"frames\", \"mousas\", \"flat\" or \"joerg2012\"",
+        )
     })
 }
 
@@ -65,11 +104,12 @@ fn open_backend(py: Python<'_>, name: &str) -> PyResult<AnyBackend> {
     let choice: BackendChoice = name
         .parse()
         .map_err(|_| bad_value("backend", name, "\"auto\", \"gpu\" or \"cpu\""))?;
-    let (backend, note) = py.allow_threads(|| {
-        let opts = GpuOptions::from_env().map_err(|e| e.to_string())?;
-        AnyBackend::open(choice, &opts).map_err(|e| e.to_string())
-    })
-    .map_err(err::<BackendError>)?;
+    let (backend, note) = py
+        .allow_threads(|| {
+            let opts = GpuOptions::from_env().map_err(|e| e.to_string())?;
+            AnyBackend::open(choice, &opts).map_err(|e| e.to_string())
+        })
+        .map_err(err::<BackendError>)?;
     if let Some(note) = note {
         let category = py.get_type::<PyUserWarning>();
         let text = CString::new(note).unwrap_or_default();
@@ -181,7 +221,12 @@ impl PyBvh {
     /// Every joint's name, in file order.
     #[getter]
     fn joint_names(&self) -> Vec<String> {
-        self.bvh.skeleton.joints.iter().map(|j| j.name.clone()).collect()
+        self.bvh
+            .skeleton
+            .joints
+            .iter()
+            .map(|j| j.name.clone())
+            .collect()
     }
 
     /// Each joint's parent index (None for a root), in file order.
@@ -233,7 +278,12 @@ impl PyBvh {
 /// Reads a BVH file (the CLI's reader, with its `--accept-frame-count` and `--fps`).
 #[pyfunction]
 #[pyo3(signature = (path, *, accept_frame_count=false, fps=None))]
-fn read_bvh(py: Python<'_>, path: PathBuf, accept_frame_count: bool, fps: Option<f64>) -> PyResult<PyBvh> {
+fn read_bvh(
+    py: Python<'_>,
+    path: PathBuf,
+    accept_frame_count: bool,
+    fps: Option<f64>,
+) -> PyResult<PyBvh> {
     let read = read_options(accept_frame_count, fps)?;
     let (bvh, warnings) = py
         .allow_threads(|| read_bvh_with(&path, &read))
@@ -290,7 +340,11 @@ fn fit<'a>(
 }
 
 /// One hand of the input, analysed (the analysis settings the library was built with).
-fn analyse(library: &Library, bvh: &PyBvh, map: &fmgpu::mocap::hand::HandMap) -> Result<HandTake, String> {
+fn analyse(
+    library: &Library,
+    bvh: &PyBvh,
+    map: &fmgpu::mocap::hand::HandMap,
+) -> Result<HandTake, String> {
     analyze_hand(&bvh.bvh, map, &library.build.analysis)
         .map_err(|e| format!("{}: {e}", input_name(bvh)))
 }
@@ -373,7 +427,11 @@ impl PyLibrary {
         let (library, report) = result.map_err(err::<LibraryError>)?;
         warn_all(
             py,
-            report.summary().skipped.iter().map(|s| format!("skipped {}", s.message)),
+            report
+                .summary()
+                .skipped
+                .iter()
+                .map(|s| format!("skipped {}", s.message)),
         )?;
         Ok(PyLibrary {
             library: Arc::new(library),
@@ -386,12 +444,13 @@ impl PyLibrary {
     #[staticmethod]
     #[pyo3(signature = (path, *, backend="auto"))]
     fn load(py: Python<'_>, path: PathBuf, backend: &str) -> PyResult<PyLibrary> {
+        let backend = Arc::new(open_backend(py, backend)?);
         let library = py
             .allow_threads(|| Library::load(&path))
             .map_err(err::<LibraryError>)?;
         Ok(PyLibrary {
             library: Arc::new(library),
-            backend: Arc::new(open_backend(py, backend)?),
+            backend,
             path: Some(path),
         })
     }
@@ -483,7 +542,10 @@ impl PyLibrary {
                 for side in sides {
                     let Some(map) = hands.get(side) else {
                         if !both {
-                            return Err((format!("{}: no {side} hand found", input_name(&input)), true));
+                            return Err((
+                                format!("{}: no {side} hand found", input_name(&input)),
+                                true,
+                            ));
                         }
                         continue;
                     };
@@ -507,7 +569,10 @@ impl PyLibrary {
                     out.push(HandRecord::new(lib, &estimator, &estimates));
                 }
                 if out.is_empty() {
-                    return Err((format!("{}: no hands to estimate", input_name(&input)), false));
+                    return Err((
+                        format!("{}: no hands to estimate", input_name(&input)),
+                        false,
+                    ));
                 }
                 let json = serde_json::to_string(&out).map_err(|e| (e.to_string(), false))?;
                 Ok((json, notes))
@@ -545,7 +610,13 @@ impl PyLibrary {
                 "local" => Transitions::Local,
                 "global" => Transitions::Global,
                 "none" => Transitions::None,
-                t => return Err(bad_value("transitions", t, "\"local\", \"global\" or \"none\"")),
+                t => {
+                    return Err(bad_value(
+                        "transitions",
+                        t,
+                        "\"local\", \"global\" or \"none\"",
+                    ))
+                }
             },
             ..SynthOptions::default()
         };
@@ -565,7 +636,10 @@ impl PyLibrary {
                 estimators.push(fit(backend, lib, side, options)?);
             }
             if estimators.is_empty() {
-                return Err(format!("{}: no segments of the hands asked for", self.name()));
+                return Err(format!(
+                    "{}: no segments of the hands asked for",
+                    self.name()
+                ));
             }
             let name = input_name(&input);
             let hands = find_hands(&input.bvh.skeleton, hand_map.as_deref())
@@ -574,21 +648,27 @@ impl PyLibrary {
             for e in &estimators {
                 match hands.get(e.side()) {
                     Some(map) => takes.push(analyse(lib, &input, map)?),
-                    None => notes.push(format!("{name}: no {} hand found; it is left as it is", e.side())),
+                    None => notes.push(format!(
+                        "{name}: no {} hand found; it is left as it is",
+                        e.side()
+                    )),
                 }
             }
             if takes.is_empty() {
                 return Err(format!("{name}: no hand to synthesise"));
             }
             let refs: Vec<&HandTake> = takes.iter().collect();
-            let features = take_features(backend, &refs).map_err(|e| format!("computing segment features: {e}"))?;
+            let features = take_features(backend, &refs)
+                .map_err(|e| format!("computing segment features: {e}"))?;
             let mut estimates = Vec::new();
             for (take, f) in takes.iter().zip(&features) {
                 let e = estimators
                     .iter()
                     .find(|e| e.side() == take.side)
                     .ok_or("an estimator per hand")?;
-                let mut est = e.estimate_takes(&[(take, &f[..])]).map_err(|e| e.to_string())?;
+                let mut est = e
+                    .estimate_takes(&[(take, &f[..])])
+                    .map_err(|e| e.to_string())?;
                 estimates.push((take.side, est.remove(0)));
             }
             let per_hand: Vec<_> = estimates.iter().map(|(s, e)| (*s, e)).collect();
@@ -605,7 +685,10 @@ impl PyLibrary {
                     joint_names.push(j.name.clone());
                     joint_hands.push(side.name());
                 }
-                per_side.push((layout.joints.len(), finger_rotations(&out.output.bvh.skeleton, &out.output.bvh.motion, map)));
+                per_side.push((
+                    layout.joints.len(),
+                    finger_rotations(&out.output.bvh.skeleton, &out.output.bvh.motion, map),
+                ));
             }
             let frames = out.output.bvh.motion.num_frames;
             let joints = joint_names.len();
@@ -640,10 +723,7 @@ fn temp_library_path() -> PyResult<PathBuf> {
     use std::sync::atomic::{AtomicU64, Ordering};
     static N: AtomicU64 = AtomicU64::new(0);
     let n = N.fetch_add(1, Ordering::Relaxed);
-    Ok(std::env::temp_dir().join(format!(
-        "fmgpu-python-{}-{n}.fmlib",
-        std::process::id()
-    )))
+    Ok(std::env::temp_dir().join(format!("fmgpu-python-{}-{n}.fmlib", std::process::id())))
 }
 
 /// Python's `json.loads`: the figures as Python reads the CLI's `--json` output.
@@ -680,7 +760,8 @@ impl PySynthesis {
     #[getter]
     fn rotations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let a = PyArray1::from_slice(py, &self.rotations);
-        Ok(a.reshape([self.frames, self.joint_names.len(), 4])?.into_any())
+        Ok(a.reshape([self.frames, self.joint_names.len(), 4])?
+            .into_any())
     }
 
     /// The whole output capture (the input's body channels unchanged).
@@ -730,7 +811,13 @@ fn eval<'py>(
         "file" => CvMode::File,
         "label" => CvMode::Label,
         "block" => CvMode::Block,
-        c => return Err(bad_value("cv", c, "\"segment\", \"file\", \"label\" or \"block\"")),
+        c => {
+            return Err(bad_value(
+                "cv",
+                c,
+                "\"segment\", \"file\", \"label\" or \"block\"",
+            ))
+        }
     };
     let sides = sides(hand)?;
     let build = BuildOptions {
@@ -746,21 +833,24 @@ fn eval<'py>(
         only: only.unwrap_or_default(),
         ..Default::default()
     };
-    let (json, skipped) = py
-        .allow_threads(|| -> Result<_, PyErr> {
-            let (library, report) = build_library(&backend, &files, &labels, &build, &|_, _| {})
-                .map_err(|e| err::<BackendError>(format!("computing segment features: {e}")))?;
-            if library.labels.is_empty() {
-                return Err(err::<LabelError>(
-                    "no input has a label: give labels= (a CSV or a dict) or label_regex=",
-                ));
-            }
-            let result = cross_validate_with_progress(&backend, &library, &options, &|_, _, _| {})
-                .map_err(err::<EstimateError>)?;
-            let json = fmgpu::eval::report::report_json(&result).map_err(err::<EstimateError>)?;
-            let skipped: Vec<String> = report.failed.iter().map(|s| format!("skipped {}", s.message)).collect();
-            Ok((json, skipped))
-        })?;
+    let (json, skipped) = py.allow_threads(|| -> Result<_, PyErr> {
+        let (library, report) = build_library(&backend, &files, &labels, &build, &|_, _| {})
+            .map_err(|e| err::<BackendError>(format!("computing segment features: {e}")))?;
+        if library.labels.is_empty() {
+            return Err(err::<LabelError>(
+                "no input has a label: give labels= (a CSV or a dict) or label_regex=",
+            ));
+        }
+        let result = cross_validate_with_progress(&backend, &library, &options, &|_, _, _| {})
+            .map_err(err::<EstimateError>)?;
+        let json = fmgpu::eval::report::report_json(&result).map_err(err::<EstimateError>)?;
+        let skipped: Vec<String> = report
+            .failed
+            .iter()
+            .map(|s| format!("skipped {}", s.message))
+            .collect();
+        Ok((json, skipped))
+    })?;
     warn_all(py, skipped.into_iter())?;
     json_loads(py, &json)
 }

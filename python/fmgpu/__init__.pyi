@@ -1,0 +1,162 @@
+"""Type stubs of fmgpu (the native module fmgpu._fmgpu, re-exported)."""
+
+import os
+import pathlib
+from typing import Any, Dict, List, Literal, Mapping, Optional, Sequence, Union
+
+import numpy as np
+import numpy.typing as npt
+
+PathLike = Union[str, "os.PathLike[str]"]
+Paths = Union[PathLike, Sequence[PathLike]]
+Labels = Union[PathLike, Mapping[str, str], None]
+Hand = Literal["left", "right", "both"]
+BackendName = Literal["auto", "gpu", "cpu"]
+MethodName = Literal["frames", "mousas", "flat", "joerg2012"]
+
+__version__: str
+
+class FmgpuError(Exception):
+    """Base class of every fmgpu error; the message is the Rust error's, naming file and line."""
+
+class BvhError(FmgpuError):
+    """A BVH file cannot be read or written."""
+
+class LibraryError(FmgpuError):
+    """A library cannot be built, read or written."""
+
+class LabelError(FmgpuError):
+    """A labels CSV or regular expression cannot be used."""
+
+class HandError(FmgpuError):
+    """The hands of a skeleton cannot be found."""
+
+class EstimateError(FmgpuError):
+    """Estimation, synthesis or evaluation failed."""
+
+class BackendError(FmgpuError):
+    """The compute backend cannot be opened or failed."""
+
+class Bvh:
+    """A BVH capture.
+
+    >>> bvh = fmgpu.read_bvh("datasets_mini/freeform/debate_01.bvh")
+    >>> bvh.channels.shape        # (frames, channels)
+    (1204, 156)
+    """
+
+    path: Optional[pathlib.Path]
+    @property
+    def frames(self) -> int: ...
+    @property
+    def fps(self) -> float: ...
+    @property
+    def frame_time(self) -> float: ...
+    @property
+    def joint_names(self) -> List[str]: ...
+    @property
+    def parents(self) -> List[Optional[int]]: ...
+    @property
+    def channel_names(self) -> List[str]:
+        """One per column of `channels`: "Joint.Xrotation"."""
+    @property
+    def channels(self) -> npt.NDArray[np.float32]:
+        """frames × channels, positions in file units and rotations in degrees."""
+    def write_bvh(self, path: PathLike) -> None:
+        """Writes the capture as BVH (atomically)."""
+
+class Synthesis:
+    """An input given finger motion by `Library.synth`.
+
+    >>> out = lib.synth("body.bvh")
+    >>> out.rotations.shape       # (frames, finger joints of both hands, 4): x, y, z, w
+    >>> out.write_bvh("body_fingers.bvh")
+    """
+
+    hands: List[str]
+    fingers_added: List[str]
+    joint_names: List[str]
+    joint_hands: List[str]
+    frames: int
+    @property
+    def rotations(self) -> npt.NDArray[np.float32]:
+        """frames × joints × 4 unit quaternions (x, y, z, w): the finger joints' local
+        rotations as written, joints in `joint_names` order."""
+    @property
+    def bvh(self) -> Bvh: ...
+    def write_bvh(self, path: PathLike) -> None:
+        """Writes the output BVH: the same file `fmgpu synth` writes."""
+
+class Library:
+    """A motion library (.fmlib), with the backend it computes on.
+
+    >>> lib = fmgpu.Library.build("datasets_mini/gestures", labels="datasets_mini/labels.csv")
+    >>> lib.save("gestures.fmlib")
+    >>> lib = fmgpu.Library.load("gestures.fmlib", backend="cpu")
+    """
+
+    path: Optional[pathlib.Path]
+    @staticmethod
+    def build(
+        paths: Paths,
+        labels: Labels = None,
+        *,
+        label_regex: Optional[str] = None,
+        hand: Hand = "both",
+        backend: BackendName = "auto",
+        hand_map: Optional[PathLike] = None,
+        tune: bool = True,
+        out: Optional[PathLike] = None,
+    ) -> "Library":
+        """Builds a library as `fmgpu index` does (into `out`, or a temporary file)."""
+    @staticmethod
+    def load(path: PathLike, *, backend: BackendName = "auto") -> "Library": ...
+    def save(self, path: PathLike) -> None: ...
+    @property
+    def backend(self) -> str: ...
+    @property
+    def labels(self) -> List[str]: ...
+    @property
+    def sources(self) -> List[str]: ...
+    @property
+    def segments(self) -> List[Dict[str, Any]]:
+        """hand, source, start, end, fps, phase, label of every segment."""
+    def __len__(self) -> int: ...
+    def estimate(
+        self,
+        bvh: Union[Bvh, PathLike],
+        *,
+        hand: Hand = "both",
+        method: MethodName = "frames",
+        hand_map: Optional[PathLike] = None,
+    ) -> List[Dict[str, Any]]:
+        """What `fmgpu estimate --json` prints: per hand {hand, method, scorer, frames,
+        segments: [{start, end, phase, phase_margin, gesture, gesture_margin, runner_up,
+        library_source, library_frames, library_label, library_phase, dtw_distance}]}."""
+    def synth(
+        self,
+        bvh: Union[Bvh, PathLike],
+        *,
+        transitions: Literal["local", "global", "none"] = "local",
+        hand: Hand = "both",
+        method: MethodName = "frames",
+        hand_map: Optional[PathLike] = None,
+    ) -> Synthesis: ...
+
+def read_bvh(path: PathLike, *, accept_frame_count: bool = False, fps: Optional[float] = None) -> Bvh:
+    """Reads a BVH file (the CLI's reader)."""
+
+def eval(
+    paths: Paths,
+    labels: Labels = None,
+    *,
+    label_regex: Optional[str] = None,
+    cv: Literal["segment", "file", "label", "block"] = "file",
+    hand: Hand = "both",
+    backend: BackendName = "auto",
+    oracle: bool = True,
+    only: Optional[Sequence[str]] = None,
+    details: bool = False,
+    hand_map: Optional[PathLike] = None,
+) -> Dict[str, Any]:
+    """Cross-validation: the report `fmgpu eval --json` prints."""
