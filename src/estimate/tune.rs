@@ -226,7 +226,7 @@ pub fn tune_frames<B: Backend>(
             restrict: FrameRestrict::None,
             ..base
         };
-        let fit = FrameFit::new(backend, index.library(), frames, fit_options, &keeps, |r| {
+        let fit = FrameFit::new(backend, index.library(), frames, fit_options, keeps, |r| {
             unit_of_row[r]
         })?;
         if tuning.trials.is_empty() {
@@ -399,7 +399,7 @@ const MIN_SAMPLE_TAKES: usize = 16;
 
 /// The segments of `kept` (sorted library indices of one hand) the tuning searches: all
 /// of them when they hold at most `max_frames` frames; else takes spread evenly over the
-/// library (at least [`MIN_SAMPLE_TAKES`] of them where there are), each with its leading
+/// library (at least `MIN_SAMPLE_TAKES` of them where there are), each with its leading
 /// segments up to an equal share of `max_frames`. The tuning's cost then stays bounded
 /// however big the library grows.
 pub fn tuning_sample(
