@@ -20,10 +20,9 @@ cargo test --release --doc
 # The Python package (python/, README "Python"): clippy and rustfmt on its crate, then a
 # fresh virtual environment, `pip install ./python` (maturin, the package's build backend,
 # comes from PyPI; the shared target/ reuses fmgpu's build), and its pytest tests, which
-# compare its figures with the CLI's (built here first).
+# compare its figures with the CLI's (target/release/fmgpu, which `cargo test` built above).
 cargo fmt --manifest-path python/Cargo.toml -- --check
 CARGO_TARGET_DIR="$PWD/target" cargo clippy --release --manifest-path python/Cargo.toml --all-targets -- -D warnings
-cargo build --release --bin fmgpu
 if ! command -v python3 >/dev/null || ! python3 -c "import ensurepip, venv" 2>/dev/null; then
   echo "fmgpu: installing python3 and python3-venv for the Python package's tests..." >&2
   SUDO=""
