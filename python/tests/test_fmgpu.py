@@ -209,7 +209,7 @@ def test_errors_are_typed_and_name_the_file_and_line(tmp_path):
     not_lib = tmp_path / "x.fmlib"
     not_lib.write_bytes(b"not a library at all, not at all")
     with pytest.raises(fmgpu.LibraryError, match=r"x\.fmlib"):
-        fmgpu.Library.load(not_lib)
+        fmgpu.Library.load(not_lib, backend="cpu")
     with pytest.raises(ValueError, match="backend"):
         fmgpu.Library.load(not_lib, backend="tpu")
 
