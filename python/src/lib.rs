@@ -189,6 +189,10 @@ fn read_options(accept_frame_count: bool, fps: Option<f64>) -> PyResult<ReadOpti
 }
 
 /// A BVH capture: its skeleton's joint names and its motion channels.
+///
+/// >>> bvh = fmgpu.read_bvh("datasets_mini/freeform/debate_01.bvh")
+/// >>> bvh.frames, bvh.fps, bvh.channels.shape
+/// (1204, 60.0, (1204, 156))
 #[pyclass(module = "fmgpu", name = "Bvh", frozen)]
 #[derive(Clone)]
 struct PyBvh {
@@ -276,6 +280,8 @@ impl PyBvh {
 }
 
 /// Reads a BVH file (the CLI's reader, with its `--accept-frame-count` and `--fps`).
+///
+/// >>> fmgpu.read_bvh("take.bvh", accept_frame_count=True, fps=30)
 #[pyfunction]
 #[pyo3(signature = (path, *, accept_frame_count=false, fps=None))]
 fn read_bvh(
@@ -319,6 +325,12 @@ fn input_name(b: &PyBvh) -> String {
 }
 
 /// A motion library (`.fmlib`), as `fmgpu index` builds it, with the backend it computes on.
+///
+/// >>> lib = fmgpu.Library.build("datasets_mini/gestures", labels="datasets_mini/labels.csv")
+/// >>> lib.save("gestures.fmlib")
+/// >>> lib = fmgpu.Library.load("gestures.fmlib", backend="cpu")
+/// >>> [h["hand"] for h in lib.estimate("datasets_mini/freeform/debate_01.bvh")]
+/// ['left', 'right']
 #[pyclass(module = "fmgpu", name = "Library", frozen)]
 struct PyLibrary {
     library: Arc<Library>,
@@ -732,6 +744,11 @@ fn json_loads<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py, PyAny>> {
 }
 
 /// An input given finger motion by `Library.synth`.
+///
+/// >>> out = lib.synth("datasets_mini/freeform/debate_01.bvh", transitions="local")
+/// >>> out.rotations.shape          # frames, finger joints, quaternion (x, y, z, w)
+/// (1204, 30, 4)
+/// >>> out.write_bvh("debate_fingers.bvh")
 #[pyclass(module = "fmgpu", name = "Synthesis", frozen)]
 struct PySynthesis {
     /// The hands synthesised ("left", "right").
@@ -787,6 +804,9 @@ impl PySynthesis {
 
 /// Cross-validation of the method and its baselines over labelled captures: the report
 /// `fmgpu eval --json` prints, as a dict.
+///
+/// >>> r = fmgpu.eval("datasets_mini/gestures", labels="datasets_mini/labels.csv", cv="file")
+/// >>> [(m["method"], m["finger_error_deg"]) for m in r["methods"]][:2]
 #[pyfunction]
 #[pyo3(signature = (paths, labels=None, *, label_regex=None, cv="file", hand="both", backend="auto", oracle=true, only=None, details=false, hand_map=None))]
 #[allow(clippy::too_many_arguments)]
