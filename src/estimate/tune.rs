@@ -293,20 +293,23 @@ pub fn tune_library<B: Backend>(
     library: &mut crate::library::Library,
     base: FrameOptions,
 ) -> Result<Vec<FrameTuning>, EstimateError> {
-    let mut tunings = Vec::new();
-    for side in HandSide::ALL {
-        if !library.segments.iter().any(|s| s.side == side) {
-            continue;
-        }
-        // Only the sample is read: a big library's finger motion stays on disk.
-        let options = TuneOptions::default();
-        let members: Vec<u32> = (0..library.len() as u32)
-            .filter(|&g| library.segments[g as usize].side == side)
-            .collect();
-        let sample = tuning_sample(library, &members, options.max_frames);
-        let index = HandIndex::of_segments(backend, library, side, 0.0, sample)?;
-        tunings.push(tune_frames(&index, base, |_| true, &options)?);
-    }
+    let whole: &crate::library::Library = library;
+    // The hands are independent: tuned side by side, so that one's serial parts (reading
+    // its sample, building its windows) overlap the other's search.
+    let tunings: Vec<FrameTuning> = HandSide::ALL
+        .par_iter()
+        .filter(|&&side| whole.segments.iter().any(|s| s.side == side))
+        .map(|&side| {
+            // Only the sample is read: a big library's finger motion stays on disk.
+            let options = TuneOptions::default();
+            let members: Vec<u32> = (0..whole.len() as u32)
+                .filter(|&g| whole.segments[g as usize].side == side)
+                .collect();
+            let sample = tuning_sample(whole, &members, options.max_frames);
+            let index = HandIndex::of_segments(backend, whole, side, 0.0, sample)?;
+            tune_frames(&index, base, |_| true, &options)
+        })
+        .collect::<Result<_, _>>()?;
     library.build.frame_tuning = tunings.clone();
     Ok(tunings)
 }
