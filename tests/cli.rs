@@ -279,6 +279,16 @@ fn synth_gives_a_body_only_take_its_fingers_back() {
         .find(|h| h["hand"] == "right")
         .expect("right hand");
     assert_eq!(right["fingers_added"], true);
+    assert_eq!(right["method"], "frames");
+    let c = &right["confidence"];
+    let (mean, low) = (
+        c["mean"].as_f64().expect("mean"),
+        c["low_share"].as_f64().expect("low"),
+    );
+    assert!(
+        (0.0..=1.0).contains(&mean) && (0.0..=1.0).contains(&low),
+        "{c}"
+    );
     let e = &right["error"];
     let (got, mean) = (
         e["synthesised_deg"].as_f64().expect("error"),

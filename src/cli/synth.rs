@@ -107,11 +107,24 @@ struct ErrorReport {
     speed_ratio: f32,
 }
 
+/// The per-frame method's confidence over a hand's frames (see `--frames-confidence`).
+#[derive(Serialize)]
+struct ConfidenceReport {
+    /// Mean per-frame confidence in [0, 1].
+    mean: f32,
+    /// Share of frames below full confidence (drawn toward the library's mean pose).
+    low_share: f32,
+}
+
 #[derive(Serialize)]
 struct HandReport {
     hand: &'static str,
+    /// The estimation method (`--method`).
+    method: &'static str,
     /// Whether finger joints were added (the input had none for this hand).
     fingers_added: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    confidence: Option<ConfidenceReport>,
     segments: Vec<SegmentReport>,
     transitions: Vec<Transition>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -483,9 +496,18 @@ fn finish<B: Backend>(
         let error = true_fingers(real, args, *side)?
             .map(|(layout, rotations)| score(a, &means[e], &layout, &rotations))
             .transpose()?;
+        let confidence = est.confidence.as_ref().filter(|c| !c.is_empty()).map(|c| {
+            let n = c.len() as f32;
+            ConfidenceReport {
+                mean: c.iter().sum::<f32>() / n,
+                low_share: c.iter().filter(|&&x| x < 1.0).count() as f32 / n,
+            }
+        });
         hands.push(HandReport {
             hand: side.name(),
+            method: args.method.name(),
             fingers_added: out.added.contains(side),
+            confidence,
             segments: est
                 .segments
                 .iter()
