@@ -280,30 +280,38 @@ def main():
               "the fingers are not what fmgpu synth writes for %s" % label)
 
     if args.render:
-        render_hand(arm, args.render, first + len(ref_frames) // 2)
+        render_hand(arm, args.render, set(fingers), first, len(ref_frames))
     print("fmgpu add-on test passed")
 
 
-def render_hand(arm, path, frame):
-    """A Cycles (CPU) render of the armature's right hand at `frame`: armatures do not
-    render, so every bone gets a skinned cone; the camera looks at the hand's bones."""
+def render_hand(arm, path, fingers, first, frames):
+    """A Cycles (CPU) render of the right hand with its new fingers, at the frame where the
+    right wrist is highest (a gesture): armatures do not render, so every bone gets a skinned
+    cone (fingers orange, body grey) and the camera frames the hand from the front."""
     import bmesh
     from mathutils import Vector
 
     scene = bpy.context.scene
-    scene.frame_set(frame)
+    wrist = arm.pose.bones["RightHand"]
+    best = (-1e9, first)
+    for f in range(first, first + frames, 4):
+        scene.frame_set(f)
+        best = max(best, ((arm.matrix_world @ wrist.head).z, f))
+    scene.frame_set(best[1])
+
     bm = bmesh.new()
     mesh = bpy.data.meshes.new("bones")
     obj = bpy.data.objects.new("bones", mesh)
     bpy.context.collection.objects.link(obj)
     verts = {}
     for bone in arm.data.bones:
-        r = max(0.08 * bone.length, 0.002)
-        made = bmesh.ops.create_cone(bm, cap_ends=True, segments=10, radius1=r, radius2=0.6 * r,
-                                     depth=bone.length,
-                                     matrix=bone.matrix_local @ Matrix.Translation(
-                                         (0, bone.length / 2, 0)) @ Matrix.Rotation(
-                                         -math.pi / 2, 4, "X"))
+        r = min(0.1 * bone.length, 1.5)
+        made = bmesh.ops.create_cone(
+            bm, cap_ends=True, segments=12, radius1=r, radius2=0.7 * r, depth=bone.length,
+            matrix=bone.matrix_local @ Matrix.Translation((0, bone.length / 2, 0))
+            @ Matrix.Rotation(-math.pi / 2, 4, "X"))
+        for face in {f for v in made["verts"] for f in v.link_faces}:
+            face.material_index = 1 if bone.name in fingers else 0
         bm.verts.index_update()
         verts[bone.name] = [v.index for v in made["verts"]]
     bm.to_mesh(mesh)
@@ -312,34 +320,38 @@ def render_hand(arm, path, frame):
         obj.vertex_groups.new(name=name).add(indices, 1.0, "REPLACE")
     obj.parent = arm
     obj.modifiers.new("armature", "ARMATURE").object = arm
-    mat = bpy.data.materials.new("bone")
-    mat.diffuse_color = (0.85, 0.7, 0.55, 1)
-    mesh.materials.append(mat)
+    for name, colour in (("body", (0.6, 0.6, 0.62, 1)), ("fingers", (0.95, 0.45, 0.1, 1))):
+        mat = bpy.data.materials.new(name)
+        mat.use_nodes = True
+        mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = colour
+        mesh.materials.append(mat)
 
-    hand = [arm.matrix_world @ arm.pose.bones[b.name].head
-            for b in arm.data.bones if b.name.startswith("RightHand")]
-    hand += [arm.matrix_world @ arm.pose.bones[b.name].tail
-             for b in arm.data.bones if b.name.startswith("RightHand")]
+    hand = []
+    for b in arm.data.bones:
+        if b.name.startswith("RightHand"):
+            pb = arm.pose.bones[b.name]
+            hand += [arm.matrix_world @ pb.head, arm.matrix_world @ pb.tail]
     centre = sum(hand, Vector()) / len(hand)
     size = max((p - centre).length for p in hand)
-    cam_data = bpy.data.cameras.new("cam")
-    cam_data.lens = 50
-    cam = bpy.data.objects.new("cam", cam_data)
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    cam.data.lens = 50
     bpy.context.collection.objects.link(cam)
-    direction = Vector((0.6, -1.0, 0.35)).normalized()  # front right, a little above
-    cam.location = centre + direction * size * 5.0
+    direction = Vector((0.35, -1.0, 0.25)).normalized()  # the character's front, right, above
+    cam.location = centre + direction * size * 6.0
     cam.rotation_euler = (-direction).to_track_quat("-Z", "Y").to_euler()
     scene.camera = cam
     sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
-    sun.rotation_euler = cam.rotation_euler
+    sun.data.energy = 4.0
+    sun.rotation_euler = Vector((0.5, -1.0, 1.0)).to_track_quat("Z", "Y").to_euler()
     bpy.context.collection.objects.link(sun)
+    scene.world.color = (0.25, 0.27, 0.3)
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
-    scene.cycles.samples = 16
+    scene.cycles.samples = 32
+    scene.cycles.use_denoising = False  # Debian builds Cycles without OpenImageDenoise
     scene.render.resolution_x, scene.render.resolution_y = 640, 480
     scene.render.filepath = path
     bpy.ops.render.render(write_still=True)
-    print("rendered", path)
-
+    print("rendered %s: frame %d, right hand" % (path, best[1]))
 
 main()
