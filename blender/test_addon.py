@@ -13,6 +13,7 @@
 import argparse
 import math
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -91,6 +92,28 @@ def bvh_rotation(joint, frame):
         if c.lower().endswith("rotation"):
             m = m @ Matrix.Rotation(math.radians(frame[joint["first"] + k]), 3, c[0].upper())
     return m
+
+
+def bvh_rotation_f64(joint, frame):
+    """bvh_rotation in double precision (mathutils is single precision), as nested lists."""
+    m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    for k, c in enumerate(joint["channels"]):
+        if not c.lower().endswith("rotation"):
+            continue
+        a = math.radians(frame[joint["first"] + k])
+        co, si = math.cos(a), math.sin(a)
+        i, j = {"X": (1, 2), "Y": (2, 0), "Z": (0, 1)}[c[0].upper()]
+        r = [[1.0 if p == q else 0.0 for q in range(3)] for p in range(3)]
+        r[i][i], r[i][j], r[j][i], r[j][j] = co, -si, si, co
+        m = [[sum(m[p][t] * r[t][q] for t in range(3)) for q in range(3)] for p in range(3)]
+    return m
+
+
+def angle_f64(a, b):
+    """The angle in degrees between two rotation matrices, from their Frobenius distance
+    (well conditioned near zero, unlike the trace)."""
+    d = math.sqrt(sum((a[p][q] - b[p][q]) ** 2 for p in range(3) for q in range(3)))
+    return math.degrees(2.0 * math.asin(min(1.0, d / (2.0 * math.sqrt(2.0)))))
 
 
 def descendants(joints, names):
@@ -219,6 +242,31 @@ def main():
     mod.export_bvh(bpy.context, arm, exported, int(round(r[0])), int(round(r[1])))
     subprocess.run([args.cli, "--backend", "cpu", "synth", exported, "--library", args.library,
                     "-o", exported_ref], check=True, capture_output=True)
+    # The round trip keeps joint names, their order and channel orders, and the values.
+    (src_joints, src_frames), (out_joints, out_frames) = read_bvh(args.input), read_bvh(exported)
+    check([(j["name"], j["channels"]) for j in src_joints]
+          == [(j["name"], j["channels"]) for j in out_joints],
+          "the export changed joint names or channels")
+    check(len(src_frames) == len(out_frames), "the export changed the frame count")
+    # Positions to 1e-3 units; rotations as rotations (an Euler triple has other spellings).
+    worst_vals = None
+    drift, turn, where = 0.0, 0.0, None
+    for fa, fb in zip(src_frames, out_frames):
+        for j in src_joints:
+            for k, c in enumerate(j["channels"]):
+                if c.lower().endswith("position"):
+                    drift = max(drift, abs(fa[j["first"] + k] - fb[j["first"] + k]))
+            a = angle_f64(bvh_rotation_f64(j, fa), bvh_rotation_f64(j, fb))
+            if a > turn:
+                turn, where = a, j["name"]
+                worst_vals = (j["channels"], fa[j["first"]:j["first"] + len(j["channels"])], fb[j["first"]:j["first"] + len(j["channels"])])
+    print("import/export round trip: %d joints, %d frames, names and channel orders kept, "
+          "largest change: position %.2g units, rotation %.2g° (%s)"
+          % (len(src_joints), len(src_frames), drift, turn, where))
+    print("  worst: channels %s, %s in, %s out" % worst_vals)
+    # Blender's Euler conversions are single precision: next to gimbal lock (a middle angle
+    # of 89.98° in debate_01's right forearm) a rotation moves by up to 0.3°.
+    check(drift < 1e-3 and turn < 0.5, "the export changed the motion")
 
     settings.library = args.library
     tmp_before = set(os.listdir(tempfile.gettempdir()))
@@ -281,6 +329,7 @@ def main():
 
     if args.render:
         render_hand(arm, args.render, set(fingers), first, len(ref_frames))
+    shutil.rmtree(tmp)
     print("fmgpu add-on test passed")
 
 

@@ -36,3 +36,4 @@ target/pyenv/bin/python -m pip install --quiet --upgrade "pip>=23"
 target/pyenv/bin/python -m pip install --quiet "pytest==9.2.0"
 CARGO_TARGET_DIR="$PWD/target" target/pyenv/bin/python -m pip install --quiet ./python
 target/pyenv/bin/python -m pytest -q python/tests
+bash blender/test.sh
