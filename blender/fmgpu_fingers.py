@@ -481,6 +481,9 @@ def estimate_fingers(context, arm_obj, settings):
             raise FmgpuFingersError("importing fmgpu's output BVH gave no armature")
         imported = new_objects[0]
         fingers = [n for h in hands for n in h["joints"]]
+        if not fingers:
+            raise FmgpuFingersError("fmgpu gave no hand finger joints: %s" % (
+                "; ".join(notes) or "no hand was synthesised"))
         new_action, added = transfer_fingers(
             arm_obj, action, imported, fingers, frame_start, frame_end, src_start)
     finally:

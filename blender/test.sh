@@ -42,16 +42,17 @@ run() {
 # not see the package for this run.
 PYTHONNOUSERSITE=1 run --input "$work/body.bvh" --reference "$work/cli_body.bvh" --expect-via cli \
   ${FMGPU_BLENDER_RENDER:+--render "$FMGPU_BLENDER_RENDER"}
-# An armature with finger bones (their motion replaced) through the Python package when it
-# is built, else through the CLI again.
+# An armature with finger bones (their motion replaced; their rolls turned, so their rests
+# differ from the importer's) through the Python package when it is built, else through the
+# CLI again.
 site="$(ls -d target/pyenv/lib/python3*/site-packages 2>/dev/null | head -1 || true)"
 if [ -n "$site" ] && [ -d "$site/fmgpu" ]; then
   PYTHONPATH="$PWD/$site" run --input datasets_mini/freeform/debate_01.bvh \
-    --reference "$work/cli_take.bvh" --expect-via package
+    --reference "$work/cli_take.bvh" --roll-fingers 40 --expect-via package
 else
   echo "fmgpu: blender/test.sh: the Python package is not built (target/pyenv), so the add-on" \
     "is tested through the CLI only; scripts/test.sh builds it first" >&2
   PYTHONNOUSERSITE=1 run --input datasets_mini/freeform/debate_01.bvh \
-    --reference "$work/cli_take.bvh" --expect-via cli
+    --reference "$work/cli_take.bvh" --roll-fingers 40 --expect-via cli
 fi
 echo "blender add-on tests passed"

@@ -33,6 +33,9 @@ def parse_args():
     p.add_argument("--input", required=True)
     p.add_argument("--reference", required=True)
     p.add_argument("--expect-via", choices=("cli", "package"), default="cli")
+    p.add_argument("--roll-fingers", type=float, default=0.0,
+                   help="turn the finger bones' rolls by this many degrees first (a rig whose "
+                   "bone rests differ from the importer's)")
     p.add_argument("--render")
     return p.parse_args(argv)
 
@@ -211,6 +214,16 @@ def main():
                                 update_scene_duration=True)
     arm = bpy.context.active_object
     check(arm is not None and arm.type == "ARMATURE", "no armature imported")
+    rolled = set()
+    if args.roll_fingers:
+        bpy.ops.object.mode_set(mode="EDIT")
+        for eb in arm.data.edit_bones:
+            if eb.parent is not None and eb.name.startswith(("LeftHand", "RightHand")) \
+                    and eb.name not in ("LeftHand", "RightHand"):
+                eb.roll += math.radians(args.roll_fingers)
+                rolled.add(eb.name)
+        bpy.ops.object.mode_set(mode="OBJECT")
+        check(len(rolled) >= 30, "only %d finger bones to roll" % len(rolled))
     original = arm.animation_data.action
     before = keyframes(original)
     bones_before = set(arm.data.bones.keys())
@@ -256,6 +269,8 @@ def main():
             for k, c in enumerate(j["channels"]):
                 if c.lower().endswith("position"):
                     drift = max(drift, abs(fa[j["first"] + k] - fb[j["first"] + k]))
+            if j["name"] in rolled:  # their rest changed, so their motion did (ignored)
+                continue
             a = angle_f64(bvh_rotation_f64(j, fa), bvh_rotation_f64(j, fb))
             if a > turn:
                 turn, where = a, j["name"]
