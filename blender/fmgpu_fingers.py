@@ -177,14 +177,18 @@ def synth_package(fmgpu, settings, library, bvh_in, bvh_out):
         except fmgpu.FmgpuError as e:
             raise FmgpuFingersError("fmgpu failed: %s" % e)
     hands = []
+    confidence = out.confidence
     for side in out.hands:
         est = estimates.get(side, {})
+        c = confidence.get(side)
         hands.append({
             "hand": side,
             "method": est.get("method", "?"),
             "fingers_added": side in out.fingers_added,
             "segments": est.get("segments", []),
-            "confidence": None,
+            # As `fmgpu synth --report` summarises it.
+            "confidence": None if c is None or len(c) == 0 else {
+                "mean": float(c.mean()), "low_share": float((c < 1).mean())},
             "joints": [n for n, h in zip(out.joint_names, out.joint_hands) if h == side],
         })
     notes = ["note: %s" % w.message for w in caught]

@@ -292,7 +292,10 @@ def main():
     via = {"cli": "via the fmgpu CLI", "package": "via the fmgpu Python package"}[args.expect_via]
     check(via in report, "the report does not say %r" % via)
     for side in ("left", "right"):
-        check("\n%s hand: " % side in report, "no report line for the %s hand" % side)
+        line = [l for l in report.splitlines() if l.startswith("%s hand: " % side)]
+        check(len(line) == 1, "no report line for the %s hand" % side)
+        check("segments" in line[0] and "method frames" in line[0] and "confidence" in line[0],
+              "the %s hand's report line lacks segments, method or confidence" % side)
     check(not any(n.startswith("fmgpu_blender_") for n in
                   set(os.listdir(tempfile.gettempdir())) - tmp_before),
           "temporary files left behind")

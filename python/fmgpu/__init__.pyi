@@ -83,6 +83,11 @@ class Synthesis:
         """frames × joints × 4 unit quaternions (x, y, z, w): the finger joints' local
         rotations as written, joints in `joint_names` order."""
     @property
+    def confidence(self) -> Dict[str, npt.NDArray[np.float32]]:
+        """The per-frame method's confidence per hand ("left", "right"): one value per frame
+        in [0, 1], below 1 where the frame is drawn toward the library's mean pose; empty
+        for the segment methods."""
+    @property
     def bvh(self) -> Bvh: ...
     def write_bvh(self, path: PathLike) -> None:
         """Writes the output BVH: the same file `fmgpu synth` writes."""

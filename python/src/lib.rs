@@ -703,6 +703,10 @@ impl PyLibrary {
                 ));
             }
             let frames = out.output.bvh.motion.num_frames;
+            let confidence = estimates
+                .iter()
+                .filter_map(|(s, e)| e.confidence.clone().map(|c| (s.name(), c)))
+                .collect();
             let joints = joint_names.len();
             let mut rotations = Vec::with_capacity(frames * joints * 4);
             for f in 0..frames {
@@ -719,6 +723,7 @@ impl PyLibrary {
                 joint_hands,
                 frames,
                 rotations,
+                confidence,
                 bvh: PyBvh {
                     bvh: Arc::new(out.output.bvh),
                     path: None,
@@ -767,6 +772,8 @@ struct PySynthesis {
     #[pyo3(get)]
     frames: usize,
     rotations: Vec<f32>,
+    /// Per hand, the per-frame method's confidence of every frame.
+    confidence: Vec<(&'static str, Vec<f32>)>,
     bvh: PyBvh,
 }
 
@@ -779,6 +786,19 @@ impl PySynthesis {
         let a = PyArray1::from_slice(py, &self.rotations);
         Ok(a.reshape([self.frames, self.joint_names.len(), 4])?
             .into_any())
+    }
+
+    /// The per-frame method's confidence per hand: `{"left": array, ...}`, each a float32
+    /// array of one value per frame in [0, 1] (1: the frame's nearest library frames are
+    /// as near as a known gesture's; below 1 it is drawn toward the library's mean pose).
+    /// Empty for the segment methods.
+    #[getter]
+    fn confidence<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for (side, c) in &self.confidence {
+            d.set_item(*side, PyArray1::from_slice(py, c))?;
+        }
+        Ok(d)
     }
 
     /// The whole output capture (the input's body channels unchanged).

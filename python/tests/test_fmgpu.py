@@ -151,6 +151,18 @@ def test_synth_writes_the_file_fmgpu_synth_writes(backend, transitions, cli_libr
     frames = lib.synth(INPUT, transitions=transitions)
     assert frames.rotations.shape == out.rotations.shape
     assert not np.array_equal(frames.rotations, out.rotations)
+    # Its per-frame confidence, summarised as `fmgpu synth --report` does.
+    assert out.confidence == {}
+    cli("synth", INPUT, "--library", path, "-o", tmp_path / "f.bvh", "--report",
+        tmp_path / "r.json", "--transitions", transitions, backend=backend)
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert sorted(frames.confidence) == ["left", "right"]
+    for hand in report["hands"]:
+        c = frames.confidence[hand["hand"]]
+        assert c.shape == (source.frames,) and c.dtype == np.float32
+        assert ((c >= 0) & (c <= 1)).all()
+        assert c.mean() == pytest.approx(hand["confidence"]["mean"], abs=1e-6)
+        assert (c < 1).mean() == pytest.approx(hand["confidence"]["low_share"], abs=1e-6)
 
 
 def eval_inputs():
