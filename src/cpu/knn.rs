@@ -4,8 +4,10 @@
 //! sift), and [`merge_best`] turns a heap into the sorted answer. The k smallest under that
 //! total order are one set whatever the visiting order, so the CPU is free to visit the
 //! references its own way: transposed in blocks of 16 (one reference per vector
-//! lane), several queries against a block at a time, compiled for AVX-512, AVX2 or
-//! baseline x86-64 (SSE2; the plain build elsewhere) and chosen at run time.
+//! lane), several queries against a block at a time, nearest blocks first and blocks
+//! that no heap can gain from skipped (by the box each block spans), compiled for
+//! AVX-512, AVX2 or baseline x86-64 (SSE2; the plain build elsewhere) and chosen at run
+//! time.
 use rayon::prelude::*;
 
 use crate::engine::{
@@ -15,11 +17,8 @@ use crate::engine::{
 /// References per block: one per lane of a 512-bit register (two AVX2 registers, four SSE
 /// ones), each lane summing its own reference's distance.
 const LANES: usize = 16;
-/// Queries per parallel work item.
+/// Queries per parallel work item: they share one nearest-first order of the blocks.
 const TILE_QUERIES: usize = 32;
-/// References a work item's queries sweep before moving on: 1,024 of 52 values are
-/// 208 KiB, which stay in L2 while the tile's queries sweep them.
-const TILE_REFS: usize = 1024;
 
 /// A point set as the CPU backend keeps it: transposed blocks and a group per point.
 #[derive(Debug)]
@@ -32,6 +31,12 @@ pub struct CpuPointRefs {
     blocks: Vec<[f32; LANES]>,
     /// Per reference, padded to whole blocks (the padding is masked out by index).
     groups: Vec<u32>,
+    /// Per block, the box its references span, transposed like the references: `[box
+    /// block][chunk * 4 + x][lane]` holds value x of chunk `chunk` of block
+    /// `box_block * LANES + lane`'s lowest (`low`) and highest (`high`) reference; empty
+    /// boxes (+∞, −∞) past the last block, so no query ever needs them.
+    low: Vec<[f32; LANES]>,
+    high: Vec<[f32; LANES]>,
 }
 
 impl CpuPointRefs {
@@ -50,18 +55,48 @@ impl CpuPointRefs {
         }
         let mut padded = groups.to_vec();
         padded.resize(nb * LANES, 0);
+        let rows_per_box = d4 * 4;
+        let boxes = nb.div_ceil(LANES);
+        let mut low = vec![[f32::INFINITY; LANES]; boxes * rows_per_box];
+        let mut high = vec![[f32::NEG_INFINITY; LANES]; boxes * rows_per_box];
+        for (i, row) in rows.chunks_exact(d4.max(1)).enumerate().take(len) {
+            let b = i / LANES;
+            let at = (b / LANES) * rows_per_box;
+            for (c, v) in row.iter().enumerate() {
+                for x in 0..4 {
+                    // min/max skip a NaN value, so a box stays a box.
+                    let (lo, hi) = (
+                        &mut low[at + c * 4 + x][b % LANES],
+                        &mut high[at + c * 4 + x][b % LANES],
+                    );
+                    *lo = lo.min(v[x]);
+                    *hi = hi.max(v[x]);
+                }
+            }
+        }
         CpuPointRefs {
             dim: points.dim(),
             d4,
             len,
             blocks,
             groups: padded,
+            low,
+            high,
         }
     }
 
     /// Block `b`'s values, `d4 * 4` rows of [`LANES`].
     fn block(&self, b: usize) -> &[[f32; LANES]] {
         &self.blocks[b * self.d4 * 4..(b + 1) * self.d4 * 4]
+    }
+
+    /// The boxes of blocks `bb * LANES ..` (one per lane), lowest and highest corners.
+    fn boxes(&self, bb: usize) -> (&[[f32; LANES]], &[[f32; LANES]]) {
+        let rows = self.d4 * 4;
+        (
+            &self.low[bb * rows..(bb + 1) * rows],
+            &self.high[bb * rows..(bb + 1) * rows],
+        )
     }
 }
 
@@ -228,7 +263,7 @@ fn knn_with(
         .flat_map_iter(|t| {
             let lanes = t * TILE_QUERIES..((t + 1) * TILE_QUERIES).min(nq);
             let mut heaps = vec![Heap::new(k); lanes.len()];
-            walk(
+            let _computed = walk(
                 &mut heaps,
                 &qrows[lanes.start * d4..lanes.end * d4],
                 exclude.map(|e| &e[lanes]),
@@ -240,7 +275,8 @@ fn knn_with(
 }
 
 /// Walks one tile of queries (`heaps.len()` rows of `qrows`) over every reference.
-type TileWalker = fn(&mut [Heap], &[[f32; 4]], Option<&[u32]>, &CpuPointRefs);
+/// Returns the blocks it computed (the tests check that the pruning prunes).
+type TileWalker = fn(&mut [Heap], &[[f32; 4]], Option<&[u32]>, &CpuPointRefs) -> usize;
 
 /// The [`walk_tile`]s this CPU runs, widest first (the features are detected once and
 /// cached by std).
@@ -275,7 +311,7 @@ fn walk_tile_avx512(
     qrows: &[[f32; 4]],
     exclude: Option<&[u32]>,
     refs: &CpuPointRefs,
-) {
+) -> usize {
     // 4 queries × 4 sums: 16 of the 32 registers, each reference value loaded serving
     // 4 queries (6 queries measured 2× slower, 2 far slower: LLVM then mis-vectorises).
     walk_tile::<4, 16>(heaps, qrows, exclude, refs)
@@ -289,43 +325,128 @@ fn walk_tile_avx2(
     qrows: &[[f32; 4]],
     exclude: Option<&[u32]>,
     refs: &CpuPointRefs,
-) {
+) -> usize {
     // 2 queries × 4 sums: 8 of the 16 registers at a time (8 lanes of 16).
     walk_tile::<2, 8>(heaps, qrows, exclude, refs)
 }
 
-/// One tile of queries over every reference, `Q` queries per block at a time (the last
-/// few one at a time), a window of [`TILE_REFS`] at a time. Inlined into each
-/// target-feature wrapper, so that each gets its own vector code.
+/// A lower bound of [`distance`] from query `q` to every reference of each of [`LANES`]
+/// blocks (their boxes from [`CpuPointRefs::boxes`]): the squared gaps between the query
+/// and each box, summed in [`distance`]'s order. Each gap is at most the difference to any
+/// reference in the box and rounding is monotonic, so the bound never exceeds a computed
+/// distance: a block whose bound is beyond a heap's root holds no candidate for it.
+#[inline(always)]
+fn box_bounds<const Q: usize, const W: usize>(
+    q: [&[[f32; 4]]; Q],
+    low: &[[f32; LANES]],
+    high: &[[f32; LANES]],
+) -> [[f32; LANES]; Q] {
+    // The loops of [`block_distances`], so that LLVM vectorises them the same way.
+    let mut out = [[0.0f32; LANES]; Q];
+    for h in (0..LANES).step_by(W) {
+        let mut acc = [[[0.0f32; W]; 4]; Q];
+        for (c, (lo, hi)) in low.chunks_exact(4).zip(high.chunks_exact(4)).enumerate() {
+            for x in 0..4 {
+                let (lo, hi) = (&lo[x][h..h + W], &hi[x][h..h + W]);
+                for j in 0..Q {
+                    let v = q[j][c][x];
+                    for l in 0..W {
+                        // Comparisons, not `f32::max`: its NaN rule keeps LLVM from
+                        // vector max (a NaN query's distances are NaN, never kept anyway).
+                        let (below, above) = (lo[l] - v, v - hi[l]);
+                        let g = if below > above { below } else { above };
+                        let g = if g > 0.0 { g } else { 0.0 };
+                        acc[j][x][l] += g * g;
+                    }
+                }
+            }
+        }
+        for j in 0..Q {
+            for l in 0..W {
+                out[j][h + l] = (acc[j][0][l] + acc[j][1][l]) + (acc[j][2][l] + acc[j][3][l]);
+            }
+        }
+    }
+    out
+}
+
+/// One tile of queries over the references, `Q` queries per block at a time (the last
+/// few one at a time). The blocks go nearest first by the tile's box bounds, each computed
+/// only for the queries whose heap it can still enter, and the walk stops at the first
+/// block beyond every heap's root: consecutive frames of motion make tight boxes, so most
+/// blocks of a large set are never computed. Inlined into each target-feature wrapper, so
+/// that each gets its own vector code.
 #[inline(always)]
 fn walk_tile<const Q: usize, const W: usize>(
     heaps: &mut [Heap],
     qrows: &[[f32; 4]],
     exclude: Option<&[u32]>,
     refs: &CpuPointRefs,
-) {
+) -> usize {
     let d4 = refs.d4;
     let nb = refs.len.div_ceil(LANES);
-    let full = heaps.len() / Q * Q;
-    for b0 in (0..nb).step_by(TILE_REFS / LANES) {
-        let blocks = b0..(b0 + TILE_REFS / LANES).min(nb);
+    let nq = heaps.len();
+    let stride = nb.div_ceil(LANES) * LANES;
+    // bounds[j * stride + b]: query j's bound for block b.
+    let full = nq / Q * Q;
+    let mut bounds = vec![0.0f32; nq * stride];
+    for bb in 0..stride / LANES {
+        let (low, high) = refs.boxes(bb);
+        let mut put = |j: usize, b: &[f32; LANES]| {
+            bounds[j * stride + bb * LANES..][..LANES].copy_from_slice(b);
+        };
         for j0 in (0..full).step_by(Q) {
             let q: [&[[f32; 4]]; Q] = std::array::from_fn(|j| &qrows[(j0 + j) * d4..][..d4]);
-            for b in blocks.clone() {
-                let d = block_distances::<Q, W>(q, refs.block(b));
-                for (j, d) in d.iter().enumerate() {
-                    offer_block(&mut heaps[j0 + j], d, b, exclude.map(|e| e[j0 + j]), refs);
-                }
+            for (j, b) in box_bounds::<Q, W>(q, low, high).iter().enumerate() {
+                put(j0 + j, b);
             }
         }
-        for j in full..heaps.len() {
-            let q = &qrows[j * d4..][..d4];
-            for b in blocks.clone() {
+        for j in full..nq {
+            let [b] = box_bounds::<1, W>([&qrows[j * d4..][..d4]], low, high);
+            put(j, &b);
+        }
+    }
+    let bound = |j: usize, b: usize| bounds[j * stride + b];
+    let mut nearest = vec![f32::INFINITY; stride];
+    for row in bounds.chunks_exact(stride) {
+        for (m, &d) in nearest.iter_mut().zip(row) {
+            *m = if d < *m { d } else { *m };
+        }
+    }
+    let mut order: Vec<(f32, u32)> = (0..nb).map(|b| (nearest[b], b as u32)).collect();
+    order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let mut computed = 0;
+    for &(nearest, b) in &order {
+        let b = b as usize;
+        // Every later block is at least this far from every query.
+        let worst = heaps
+            .iter()
+            .fold(f32::NEG_INFINITY, |w, h| w.max(h.root().0));
+        if nearest > worst {
+            break;
+        }
+        computed += 1;
+        // `<=`: a reference as far as the root may still enter by a smaller index.
+        let wanted = |heaps: &[Heap], j: usize| bound(j, b) <= heaps[j].root().0;
+        for j0 in (0..full).step_by(Q) {
+            if !(j0..j0 + Q).any(|j| wanted(heaps, j)) {
+                continue;
+            }
+            let q: [&[[f32; 4]]; Q] = std::array::from_fn(|j| &qrows[(j0 + j) * d4..][..d4]);
+            let d = block_distances::<Q, W>(q, refs.block(b));
+            for (j, d) in d.iter().enumerate() {
+                offer_block(&mut heaps[j0 + j], d, b, exclude.map(|e| e[j0 + j]), refs);
+            }
+        }
+        for j in full..nq {
+            if wanted(heaps, j) {
+                let q = &qrows[j * d4..][..d4];
                 let [d] = block_distances::<1, W>([q], refs.block(b));
                 offer_block(&mut heaps[j], &d, b, exclude.map(|e| e[j]), refs);
             }
         }
     }
+    computed
 }
 
 /// Offers a query's distances to block `b` to its heap: the references that come before
@@ -434,6 +555,29 @@ mod tests {
         Points::from_vec(dim, data).unwrap()
     }
 
+    /// Seeded points along random walks (a new walk every 300 points, an exact repeat of
+    /// an earlier point now and then): like consecutive frames of motion, neighbouring
+    /// points lie close, so the blocks' boxes are tight and the walk prunes.
+    fn walks(rng: &mut Rng, n: usize, dim: usize) -> Points {
+        let mut data: Vec<f32> = Vec::with_capacity(n * dim);
+        let mut at: Vec<f32> = vec![0.0; dim];
+        for i in 0..n {
+            if i % 300 == 0 {
+                at = (0..dim).map(|_| rng.range_f32(-3.0, 3.0)).collect();
+            }
+            if i > 0 && rng.below(16) == 0 {
+                let j = rng.below(i);
+                data.extend_from_within(j * dim..(j + 1) * dim);
+                continue;
+            }
+            for v in &mut at {
+                *v += rng.range_f32(-0.05, 0.05);
+            }
+            data.extend_from_slice(&at);
+        }
+        Points::from_vec(dim, data).unwrap()
+    }
+
     /// A block's distances to 4 queries in every shape the walkers use.
     fn block_shapes(q: [&[[f32; 4]]; 4], block: &[[f32; LANES]]) -> Vec<[[f32; LANES]; 4]> {
         type Shape<const Q: usize> = fn([&[[f32; 4]]; Q], &[[f32; LANES]]) -> [[f32; LANES]; Q];
@@ -492,7 +636,17 @@ mod tests {
             let dim = 1 + rng.below(60);
             let (nq, nr) = (1 + rng.below(80), 1 + rng.below(2500));
             let k = 1 + rng.below(MAX_KNN_K);
-            let (q, r) = (points(&mut rng, nq, dim), points(&mut rng, nr, dim));
+            // Scattered points (the pruning rarely prunes) and walks (it mostly does).
+            let (q, r) = if case % 4 < 2 {
+                (points(&mut rng, nq, dim), points(&mut rng, nr, dim))
+            } else {
+                let all = walks(&mut rng, nq + nr, dim);
+                let (q, r) = all.data().split_at(nq * dim);
+                (
+                    Points::from_vec(dim, q.to_vec()).unwrap(),
+                    Points::from_vec(dim, r.to_vec()).unwrap(),
+                )
+            };
             let groups: Vec<u32> = (0..nr).map(|_| rng.below(5) as u32).collect();
             let exclude: Vec<u32> = (0..nq).map(|_| rng.below(6) as u32).collect();
             let exclude = (case % 2 == 1).then_some(&exclude[..]);
@@ -528,6 +682,30 @@ mod tests {
             ties > 100,
             "seed {seed}: only {ties} ties among the answers"
         );
+    }
+
+    #[test]
+    fn the_walk_skips_most_blocks_of_motion_like_points() {
+        let mut rng = Rng::new(31);
+        let dim = 48;
+        let r = walks(&mut rng, 20_000, dim);
+        // Queries: a run of consecutive points of the walks, slightly moved.
+        let q: Vec<f32> = r.data()[5_000 * dim..(5_000 + TILE_QUERIES) * dim]
+            .iter()
+            .map(|v| v + rng.range_f32(-0.01, 0.01))
+            .collect();
+        let q = Points::from_vec(dim, q).unwrap();
+        let refs = CpuPointRefs::new(&r, &vec![0; r.len()]);
+        let (d4, qrows) = padded_rows(&q);
+        let blocks = r.len().div_ceil(LANES);
+        for (name, walk) in tile_walkers() {
+            let mut heaps = vec![Heap::new(8); q.len()];
+            let computed = walk(&mut heaps, &qrows[..q.len() * d4], None, &refs);
+            assert!(
+                computed * 10 < blocks,
+                "{name}: computed {computed} of {blocks} blocks"
+            );
+        }
     }
 
     #[test]
