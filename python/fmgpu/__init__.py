@@ -15,6 +15,10 @@ Example::
     print(out.rotations.shape)          # (frames, finger joints, 4), quaternions x, y, z, w
     out.write_bvh("body_fingers.bvh")   # the file `fmgpu synth` writes
     report = fmgpu.eval("datasets_mini/gestures", labels="datasets_mini/labels.csv", cv="file")
+
+Archives: ``fmgpu.index_shard`` / ``fmgpu.merge_libraries`` (``fmgpu index --shard K/N`` and
+``fmgpu merge``), ``Library.synth_files`` (``fmgpu synth`` over many inputs), and
+``fmgpu.ray`` to run them as Ray tasks (``import fmgpu.ray``; Ray itself is optional).
 """
 
 from ._fmgpu import (
@@ -30,7 +34,11 @@ from ._fmgpu import (
     Synthesis,
     __version__,
     eval,
+    find_inputs,
+    index_shard,
+    merge_libraries,
     read_bvh,
+    synth_plan,
 )
 
 __all__ = [
@@ -46,5 +54,9 @@ __all__ = [
     "Synthesis",
     "__version__",
     "eval",
+    "find_inputs",
+    "index_shard",
+    "merge_libraries",
     "read_bvh",
+    "synth_plan",
 ]

@@ -2,7 +2,7 @@
 
 import os
 import pathlib
-from typing import Any, Dict, List, Literal, Mapping, Optional, Sequence, Union
+from typing import Any, Dict, List, Literal, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -142,6 +142,86 @@ class Library:
         method: MethodName = "frames",
         hand_map: Optional[PathLike] = None,
     ) -> Synthesis: ...
+    def synth_files(
+        self,
+        paths: Paths,
+        out: PathLike,
+        *,
+        transitions: Literal["local", "global", "none"] = "local",
+        hand: Hand = "both",
+        method: MethodName = "frames",
+        hand_map: Optional[PathLike] = None,
+    ) -> Dict[str, Any]:
+        """`fmgpu synth PATHS --library LIB -o out`, skip-and-report: {jobs, used, reports
+        (the `--report` entries, input order), skipped ([{path, reason, message}], what
+        `--errors` writes), notes}.
+
+        >>> r = lib.synth_files("takes/", "out/")
+        >>> r["used"], [s["reason"] for s in r["skipped"]]
+        """
+    def synth_jobs(
+        self,
+        jobs: Sequence[Tuple[PathLike, PathLike]],
+        *,
+        transitions: Literal["local", "global", "none"] = "local",
+        hand: Hand = "both",
+        method: MethodName = "frames",
+        hand_map: Optional[PathLike] = None,
+    ) -> Dict[str, Any]:
+        """`synth_files` over given (input, output) pairs, e.g. a slice of
+        `synth_plan(...)["jobs"]`; the same dict.
+
+        >>> lib.synth_jobs(fmgpu.synth_plan("takes/", "out/")["jobs"][:8])["used"]
+        """
+
+def find_inputs(paths: Paths) -> Dict[str, Any]:
+    """The inputs a batch command takes: {files (path order, each once), skipped}.
+
+    >>> fmgpu.find_inputs("archive/")["files"][:2]
+    """
+
+def synth_plan(paths: Paths, out: PathLike) -> Dict[str, Any]:
+    """Where `fmgpu synth PATHS -o out` writes each input: {jobs: [(input, output)],
+    skipped}.
+
+    >>> fmgpu.synth_plan("takes/", "out/")["jobs"][0]
+    ('takes/a.bvh', 'out/a.bvh')
+    """
+
+def index_shard(
+    paths: Paths,
+    out: PathLike,
+    *,
+    shard: Optional[Tuple[int, int]] = None,
+    labels: Labels = None,
+    label_regex: Optional[str] = None,
+    hand: Hand = "both",
+    backend: BackendName = "auto",
+    hand_map: Optional[PathLike] = None,
+    tune: bool = True,
+    resume: bool = False,
+    batch_mb: int = 32,
+) -> Dict[str, Any]:
+    """`fmgpu index PATHS -o out [--shard K/N]` with its skip-and-report behaviour:
+    {output, written, shard, inputs, files, used, skipped ([{path, reason, message}]),
+    skipped_up_front, segments, active, labels, resumed}. Shards are not tuned.
+
+    >>> r = fmgpu.index_shard("archive/", "part1.fmlib", shard=(1, 4), labels="archive/labels.csv")
+    >>> r["used"], [s["reason"] for s in r["skipped"]]
+    """
+
+def merge_libraries(
+    parts: Sequence[PathLike],
+    out: PathLike,
+    *,
+    tune: bool = True,
+    backend: BackendName = "auto",
+) -> Dict[str, Any]:
+    """`fmgpu merge PARTS -o out` (tuned unless tune=False): {output, sources, segments,
+    tuned}.
+
+    >>> fmgpu.merge_libraries(["part1.fmlib", "part2.fmlib"], "archive.fmlib", backend="cpu")
+    """
 
 def read_bvh(path: PathLike, *, accept_frame_count: bool = False, fps: Optional[float] = None) -> Bvh:
     """Reads a BVH file (the CLI's reader)."""

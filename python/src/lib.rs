@@ -2,13 +2,14 @@
 //! paths — the ones the CLI's `index`, `estimate`, `synth` and `eval` call — with the GIL
 //! released while the backend works. `fmgpu/__init__.py` re-exports it.
 use fmgpu::backend::{AnyBackend, BackendChoice};
+use fmgpu::batch::{BatchSummary, Shard, Skip};
 use fmgpu::engine::Backend;
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, Method};
 use fmgpu::estimate::report::HandRecord;
 use fmgpu::eval::{cross_validate_with_progress, CvMode, EvalOptions};
 use fmgpu::gpu::GpuOptions;
 use fmgpu::library::build::{
-    build_library, index_files, BuildOptions, CsvRow, IndexOptions, LabelSource,
+    build_library, index_files, BuildOptions, CsvRow, IndexOptions, IndexPlan, LabelSource,
 };
 use fmgpu::library::Library;
 use fmgpu::mocap::hand::HandSide;
@@ -17,6 +18,7 @@ use fmgpu::mocap::{
 };
 use fmgpu::motion::analysis::{analyze_hand, take_features, HandTake};
 use fmgpu::motion::fingers::{finger_rotations, HandLayout};
+use fmgpu::synth::batch::{plan_outputs, BatchSynth, SynthJob, CHUNK};
 use fmgpu::synth::{synthesize, SynthOptions, Transitions};
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::create_exception;
@@ -367,6 +369,127 @@ impl PyLibrary {
             .as_ref()
             .map_or("the library".into(), |p| p.display().to_string())
     }
+
+    /// As `fmgpu synth`: an estimator per hand asked for that the library has (a hand it
+    /// lacks is a note, and keeps the input's fingers).
+    fn synth_estimators(
+        &self,
+        sides: &[HandSide],
+        options: EstimateOptions,
+        notes: &mut Vec<String>,
+    ) -> Result<Vec<Estimator<'_, AnyBackend>>, String> {
+        let mut estimators = Vec::new();
+        for &side in sides {
+            if !self.library.segments.iter().any(|s| s.side == side) {
+                notes.push(format!(
+                    "{} has no {side}-hand segments; that hand keeps the input's fingers",
+                    self.name()
+                ));
+                continue;
+            }
+            estimators.push(fit(&self.backend, &self.library, side, options)?);
+        }
+        if estimators.is_empty() {
+            return Err(format!(
+                "{}: no segments of the hands asked for",
+                self.name()
+            ));
+        }
+        Ok(estimators)
+    }
+
+    /// `fmgpu synth` over `jobs`, a chunk at a time, as the CLI runs it: every output
+    /// written, every input either reported or skipped with its reason.
+    #[allow(clippy::too_many_arguments)]
+    fn run_jobs<'py>(
+        &self,
+        py: Python<'py>,
+        jobs: Vec<SynthJob>,
+        skipped_up_front: Vec<Skip>,
+        transitions: &str,
+        hand: &str,
+        method: &str,
+        hand_map: Option<PathBuf>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let sides = sides(hand)?;
+        let options = EstimateOptions {
+            method: self::method(method)?,
+            ..EstimateOptions::default()
+        };
+        let synth = SynthOptions {
+            transitions: transitions_option(transitions)?,
+            ..SynthOptions::default()
+        };
+        let mut notes = Vec::new();
+        let result = py.allow_threads(|| -> Result<_, String> {
+            let estimators = self.synth_estimators(&sides, options, &mut notes)?;
+            let batch = BatchSynth::new(
+                &self.library,
+                estimators,
+                synth,
+                hand_map,
+                ReadOptions::default(),
+                None,
+            )
+            .map_err(|e| e.to_string())?;
+            let mut reports = Vec::new();
+            let mut summary = BatchSummary {
+                used: 0,
+                skipped: skipped_up_front,
+            };
+            let mut read_warnings = Vec::new();
+            for chunk in jobs.chunks(CHUNK) {
+                let done = batch
+                    .run(&*self.backend, chunk)
+                    .map_err(|e| e.to_string())?;
+                notes.extend(done.notes);
+                read_warnings.extend(done.read_warnings.iter().map(|w| w.to_string()));
+                for outcome in done.outcomes {
+                    match outcome {
+                        Ok(r) => reports.push(r),
+                        Err(skip) => summary.skipped.push(skip),
+                    }
+                }
+            }
+            summary.used = reports.len();
+            let json = serde_json::json!({
+                "jobs": jobs.len(),
+                "used": summary.used,
+                "reports": reports,
+                "skipped": summary.skipped,
+                "notes": notes,
+            });
+            Ok((json.to_string(), read_warnings))
+        });
+        let (json, read_warnings) = result.map_err(err::<EstimateError>)?;
+        warn_all(py, read_warnings.into_iter())?;
+        let report = json_loads(py, &json)?;
+        let notes: Vec<String> = report.get_item("notes")?.extract()?;
+        warn_all(py, notes.into_iter())?;
+        Ok(report)
+    }
+}
+
+fn transitions_option(name: &str) -> PyResult<Transitions> {
+    match name {
+        "local" => Ok(Transitions::Local),
+        "global" => Ok(Transitions::Global),
+        "none" => Ok(Transitions::None),
+        t => Err(bad_value(
+            "transitions",
+            t,
+            "\"local\", \"global\" or \"none\"",
+        )),
+    }
+}
+
+/// `jobs=`: `(input, output)` pairs.
+fn synth_jobs(jobs: &Bound<'_, PyAny>) -> PyResult<Vec<SynthJob>> {
+    let pairs: Vec<(PathBuf, PathBuf)> = jobs.extract()?;
+    Ok(pairs
+        .into_iter()
+        .map(|(input, output)| SynthJob { input, output })
+        .collect())
 }
 
 #[pymethods]
@@ -600,6 +723,52 @@ impl PyLibrary {
         json_loads(py, &records)
     }
 
+    /// `fmgpu synth PATHS --library LIB -o out`: every input found in `paths` synthesised
+    /// into `out` (a folder for several inputs, the output mirroring the input names; a
+    /// file for one), skip-and-report as the CLI: returns a dict with `used`, `reports`
+    /// (the entries `--report` writes, in input order), `skipped` (path, reason, message:
+    /// what `--errors` writes) and `notes`.
+    ///
+    /// >>> r = lib.synth_files("takes/", "out/")
+    /// >>> r["used"], [s["reason"] for s in r["skipped"]]
+    /// (11, ['malformed'])
+    #[pyo3(signature = (paths, out, *, transitions="local", hand="both", method="frames", hand_map=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn synth_files<'py>(
+        &self,
+        py: Python<'py>,
+        paths: &Bound<'py, PyAny>,
+        out: PathBuf,
+        transitions: &str,
+        hand: &str,
+        method: &str,
+        hand_map: Option<PathBuf>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let given = given_paths(paths)?;
+        let (jobs, skipped) = plan_jobs(&given, &out)?;
+        self.run_jobs(py, jobs, skipped, transitions, hand, method, hand_map)
+    }
+
+    /// `synth_files` over given `(input, output)` pairs (from `fmgpu.synth_plan`, say): what
+    /// each task of `fmgpu.ray.synth_archive` runs on its part of the inputs.
+    ///
+    /// >>> plan = fmgpu.synth_plan("takes/", "out/")
+    /// >>> lib.synth_jobs(plan["jobs"][:8])["used"]
+    /// 8
+    #[pyo3(signature = (jobs, *, transitions="local", hand="both", method="frames", hand_map=None))]
+    fn synth_jobs<'py>(
+        &self,
+        py: Python<'py>,
+        jobs: &Bound<'py, PyAny>,
+        transitions: &str,
+        hand: &str,
+        method: &str,
+        hand_map: Option<PathBuf>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let jobs = synth_jobs(jobs)?;
+        self.run_jobs(py, jobs, Vec::new(), transitions, hand, method, hand_map)
+    }
+
     /// The input with finger motion, as `fmgpu synth` writes it (one input).
     #[pyo3(signature = (bvh, *, transitions="local", hand="both", method="frames", hand_map=None))]
     fn synth(
@@ -618,41 +787,13 @@ impl PyLibrary {
             ..EstimateOptions::default()
         };
         let synth = SynthOptions {
-            transitions: match transitions {
-                "local" => Transitions::Local,
-                "global" => Transitions::Global,
-                "none" => Transitions::None,
-                t => {
-                    return Err(bad_value(
-                        "transitions",
-                        t,
-                        "\"local\", \"global\" or \"none\"",
-                    ))
-                }
-            },
+            transitions: transitions_option(transitions)?,
             ..SynthOptions::default()
         };
         let mut notes = Vec::new();
         let result = py.allow_threads(|| -> Result<_, String> {
             let (lib, backend) = (&*self.library, &*self.backend);
-            // As `fmgpu synth`: an estimator per hand the library has.
-            let mut estimators = Vec::new();
-            for side in sides {
-                if !lib.segments.iter().any(|s| s.side == side) {
-                    notes.push(format!(
-                        "{} has no {side}-hand segments; that hand keeps the input's fingers",
-                        self.name()
-                    ));
-                    continue;
-                }
-                estimators.push(fit(backend, lib, side, options)?);
-            }
-            if estimators.is_empty() {
-                return Err(format!(
-                    "{}: no segments of the hands asked for",
-                    self.name()
-                ));
-            }
+            let estimators = self.synth_estimators(&sides, options, &mut notes)?;
             let name = input_name(&input);
             let hands = find_hands(&input.bvh.skeleton, hand_map.as_deref())
                 .map_err(|e| format!("{name}: {e}"))?;
@@ -875,6 +1016,217 @@ fn eval<'py>(
     json_loads(py, &json)
 }
 
+/// The paths given: one path or a list.
+fn given_paths(paths: &Bound<'_, PyAny>) -> PyResult<Vec<PathBuf>> {
+    match paths.extract::<PathBuf>() {
+        Ok(p) => Ok(vec![p]),
+        Err(_) => paths.extract(),
+    }
+}
+
+/// What `fmgpu synth` would do with `given` and `-o out`: the jobs, and the paths that
+/// could not be searched.
+fn plan_jobs(given: &[PathBuf], out: &std::path::Path) -> PyResult<(Vec<SynthJob>, Vec<Skip>)> {
+    let found = fmgpu::batch::find_inputs(given, "bvh");
+    if found.files.is_empty() {
+        return Err(no_inputs(&found));
+    }
+    let jobs = plan_outputs(given, &found.files, out).map_err(err::<BvhError>)?;
+    Ok((jobs, found.skipped))
+}
+
+fn no_inputs(found: &fmgpu::batch::Inputs) -> PyErr {
+    let why: Vec<String> = found.skipped.iter().map(|s| s.message.clone()).collect();
+    err::<BvhError>(format!(
+        "no .bvh files found in the inputs given{}",
+        if why.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", why.join("; "))
+        }
+    ))
+}
+
+fn skips_json(skips: &[Skip]) -> serde_json::Value {
+    serde_json::to_value(skips).unwrap_or_default()
+}
+
+/// The inputs a batch command takes from `paths` (files as given, folders searched for
+/// `*.bvh`), each once, in path order, and the paths that could not be searched.
+///
+/// >>> fmgpu.find_inputs(["archive/"])["files"][:2]
+/// ['archive/beat_00.bvh', 'archive/beat_01.bvh']
+#[pyfunction]
+fn find_inputs<'py>(py: Python<'py>, paths: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let given = given_paths(paths)?;
+    let found = fmgpu::batch::find_inputs(&given, "bvh");
+    let files: Vec<String> = found
+        .files
+        .iter()
+        .map(|p| p.to_string_lossy().into_owned())
+        .collect();
+    let json = serde_json::json!({"files": files, "skipped": skips_json(&found.skipped)});
+    json_loads(py, &json.to_string())
+}
+
+/// Where `fmgpu synth PATHS -o out` writes each input: `jobs`, a list of `(input,
+/// output)` pairs in input order, and `skipped`, the paths that could not be searched.
+///
+/// >>> fmgpu.synth_plan("takes/", "out/")["jobs"][0]
+/// ('takes/a.bvh', 'out/a.bvh')
+#[pyfunction]
+fn synth_plan<'py>(
+    py: Python<'py>,
+    paths: &Bound<'py, PyAny>,
+    out: PathBuf,
+) -> PyResult<Bound<'py, PyDict>> {
+    let given = given_paths(paths)?;
+    let (jobs, skipped) = plan_jobs(&given, &out)?;
+    let d = PyDict::new(py);
+    let pairs: Vec<(String, String)> = jobs
+        .iter()
+        .map(|j| {
+            (
+                j.input.to_string_lossy().into_owned(),
+                j.output.to_string_lossy().into_owned(),
+            )
+        })
+        .collect();
+    d.set_item("jobs", pairs)?;
+    d.set_item(
+        "skipped",
+        json_loads(py, &skips_json(&skipped).to_string())?,
+    )?;
+    Ok(d)
+}
+
+/// `fmgpu index PATHS -o out [--shard K/N]`: indexes the inputs (or shard `K` of `N` of
+/// them, split by a hash of their path) into the library file `out`, with the CLI's
+/// skip-and-report behaviour and its code. Returns the report: `written` (False when no
+/// file gave a segment), `inputs` (all), `files` (this shard's), `used`, `skipped` (path,
+/// reason, message, as `--errors` writes them; the first `skipped_up_front` of them are
+/// the same in every shard: paths not searched, labelled files missing), `segments`,
+/// `active`, `labels`, `resumed`. Shards are not tuned (`merge_libraries` tunes).
+///
+/// >>> r = fmgpu.index_shard("archive/", "part1.fmlib", shard=(1, 4), labels="archive/labels.csv")
+/// >>> r["used"], r["files"], [s["reason"] for s in r["skipped"]]
+/// (61, 62, ['malformed'])
+#[pyfunction]
+#[pyo3(signature = (paths, out, *, shard=None, labels=None, label_regex=None, hand="both", backend="auto", hand_map=None, tune=true, resume=false, batch_mb=32))]
+#[allow(clippy::too_many_arguments)]
+fn index_shard<'py>(
+    py: Python<'py>,
+    paths: &Bound<'py, PyAny>,
+    out: PathBuf,
+    shard: Option<(u32, u32)>,
+    labels: Option<&Bound<'py, PyAny>>,
+    label_regex: Option<&str>,
+    hand: &str,
+    backend: &str,
+    hand_map: Option<PathBuf>,
+    tune: bool,
+    resume: bool,
+    batch_mb: u64,
+) -> PyResult<Bound<'py, PyAny>> {
+    let given = given_paths(paths)?;
+    let found = fmgpu::batch::find_inputs(&given, "bvh");
+    if found.files.is_empty() {
+        return Err(no_inputs(&found));
+    }
+    let shard = shard
+        .map(|(k, n)| Shard::parse(&format!("{k}/{n}")))
+        .transpose()
+        .map_err(pyo3::exceptions::PyValueError::new_err)?;
+    if !(1..=65536).contains(&batch_mb) {
+        return Err(bad_value("batch_mb", &batch_mb.to_string(), "1 to 65536"));
+    }
+    let labels = label_source(labels, label_regex)?;
+    // As the CLI: the library must never replace an input, the labels or the hand map.
+    let mut protected: Vec<(&'static str, &std::path::Path)> = found
+        .files
+        .iter()
+        .map(|p| ("the input", p.as_path()))
+        .collect();
+    if let LabelSource::Csv { path, .. } = &labels {
+        protected.push(("the labels file", path));
+    }
+    if let Some(p) = &hand_map {
+        protected.push(("the hand map", p));
+    }
+    fmgpu::fsutil::check_output(&out, &protected).map_err(err::<LibraryError>)?;
+    if let Some(p) = &hand_map {
+        fmgpu::mocap::hand::HandMapFile::load(p).map_err(err::<HandError>)?;
+    }
+    let plan = IndexPlan::new(found, &labels, shard).map_err(err::<LabelError>)?;
+    let options = IndexOptions {
+        build: BuildOptions {
+            hand_map,
+            sides: sides(hand)?,
+            ..Default::default()
+        },
+        batch_bytes: batch_mb << 20,
+        resume,
+        strict: false,
+        tune: plan.tune(tune),
+    };
+    let backend = open_backend(py, backend)?;
+    let json = py
+        .allow_threads(|| -> Result<String, String> {
+            let report = index_files(&backend, &plan.files, &labels, &out, &options, &|_| {})
+                .map_err(|e| format!("indexing into {}: {e}", out.display()))?;
+            let summary = plan.summary(&report);
+            Ok(serde_json::json!({
+                "output": out.to_string_lossy(),
+                "written": report.written,
+                "shard": plan.shard.map(|s| s.to_string()),
+                "inputs": plan.found.files.len(),
+                "files": plan.files.len(),
+                "used": summary.used,
+                "skipped": summary.skipped,
+                "skipped_up_front": plan.skipped_up_front().count(),
+                "segments": report.segments,
+                "active": report.active,
+                "labels": report.labels,
+                "resumed": report.resumed,
+            })
+            .to_string())
+        })
+        .map_err(err::<LibraryError>)?;
+    json_loads(py, &json)
+}
+
+/// `fmgpu merge PARTS -o out`: combines libraries indexed from disjoint shards of one
+/// archive into the library one `index` run over the whole archive writes (the same
+/// bytes), tuned as `fmgpu merge` tunes it unless `tune=False`. Returns `sources`,
+/// `segments` and `tuned` (the hands tuned).
+///
+/// >>> fmgpu.merge_libraries(["part1.fmlib", "part2.fmlib"], "archive.fmlib", backend="cpu")
+/// {'output': 'archive.fmlib', 'sources': 124, 'segments': 868, 'tuned': ['left', 'right']}
+#[pyfunction]
+#[pyo3(signature = (parts, out, *, tune=true, backend="auto"))]
+fn merge_libraries<'py>(
+    py: Python<'py>,
+    parts: Vec<PathBuf>,
+    out: PathBuf,
+    tune: bool,
+    backend: &str,
+) -> PyResult<Bound<'py, PyDict>> {
+    let protected: Vec<(&'static str, &std::path::Path)> =
+        parts.iter().map(|p| ("the input", p.as_path())).collect();
+    fmgpu::fsutil::check_output(&out, &protected).map_err(err::<LibraryError>)?;
+    let backend = tune.then(|| open_backend(py, backend)).transpose()?;
+    let report = py
+        .allow_threads(|| fmgpu::library::merge::merge_libraries(&parts, &out, backend.as_ref()))
+        .map_err(|e| err::<LibraryError>(format!("merging into {}: {e}", out.display())))?;
+    let d = PyDict::new(py);
+    d.set_item("output", out.to_string_lossy())?;
+    d.set_item("sources", report.sources)?;
+    d.set_item("segments", report.segments)?;
+    let tuned: Vec<&str> = report.tunings.iter().map(|t| t.side.name()).collect();
+    d.set_item("tuned", tuned)?;
+    Ok(d)
+}
+
 /// fmgpu: finger motion for gesturing characters, estimated from wrist motion.
 #[pymodule]
 fn _fmgpu(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -884,6 +1236,10 @@ fn _fmgpu(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySynthesis>()?;
     m.add_function(wrap_pyfunction!(read_bvh, m)?)?;
     m.add_function(wrap_pyfunction!(eval, m)?)?;
+    m.add_function(wrap_pyfunction!(find_inputs, m)?)?;
+    m.add_function(wrap_pyfunction!(synth_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(index_shard, m)?)?;
+    m.add_function(wrap_pyfunction!(merge_libraries, m)?)?;
     m.add("FmgpuError", py.get_type::<FmgpuError>())?;
     m.add("BvhError", py.get_type::<BvhError>())?;
     m.add("LibraryError", py.get_type::<LibraryError>())?;

@@ -8,9 +8,9 @@ use fmgpu::estimate::candidates::PassiveContext;
 use fmgpu::estimate::frames::{Confidence, FrameOptions, FrameRestrict, WindowOptions};
 use fmgpu::estimate::model::{ModelOptions, PhaseChoice, ScorerChoice};
 use fmgpu::estimate::pipeline::{EstimateOptions, FrameTune, Method};
-use fmgpu::library::build::{FileError, LabelSource};
+use fmgpu::library::build::LabelSource;
 use fmgpu::mocap::hand::HandSide;
-use fmgpu::mocap::{read_bvh_with, Bvh, BvhErrorKind, ReadOptions, ReadWarning};
+use fmgpu::mocap::{Bvh, ReadOptions, ReadWarning};
 use fmgpu::synth::{SynthOptions, TimeMap, Transitions};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -249,23 +249,9 @@ pub fn read_input(path: &Path, read: &ReadOptions) -> anyhow::Result<Bvh> {
 /// [`read_input`] for batch commands: a file that cannot be read is a [`Skip`] with its
 /// reason.
 pub fn read_input_or_skip(path: &Path, read: &ReadOptions) -> Result<Bvh, Skip> {
-    match read_bvh_with(path, read) {
-        Ok((bvh, warnings)) => {
-            print_read_warnings(&warnings);
-            Ok(bvh)
-        }
-        Err(e) => {
-            let count = e
-                .parse_error()
-                .is_some_and(|p| p.kind == BvhErrorKind::FrameCountMismatch);
-            let mut skip = FileError::from(e).skip(path);
-            if count && !read.accept_frame_count {
-                skip.message
-                    .push_str("\n  (--accept-frame-count reads the whole frames the file holds)");
-            }
-            Err(skip)
-        }
-    }
+    let (bvh, warnings) = fmgpu::library::build::read_or_skip(path, read)?;
+    print_read_warnings(&warnings);
+    Ok(bvh)
 }
 
 /// One `warning:` line on stderr per warning (each file's own, so once per file).

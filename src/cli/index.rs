@@ -10,7 +10,7 @@ use anyhow::{bail, Context};
 use clap::Args;
 use fmgpu::batch::{BatchSummary, Shard};
 use fmgpu::fsutil::{check_output, interrupt};
-use fmgpu::library::build::{index_files, BuildOptions, IndexOptions};
+use fmgpu::library::build::{index_files, BuildOptions, IndexOptions, IndexPlan};
 use fmgpu::mocap::hand::HandMapFile;
 use std::path::{Path, PathBuf};
 
@@ -82,13 +82,8 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
         // A bad hand map would fail every file: say so once, up front.
         HandMapFile::load(p)?;
     }
-    // Labels are checked against every input, not one shard's: rows for other shards'
-    // files are not missing.
-    let coverage = labels.check(&found.files)?;
-    let files = match args.shard {
-        Some(s) => s.select(&found.files),
-        None => found.files.clone(),
-    };
+    let plan = IndexPlan::new(found, &labels, args.shard)?;
+    let files = &plan.files;
     let backend = super::open_backend(globals.backend)?;
     let mut options = IndexOptions {
         build: BuildOptions {
@@ -100,19 +95,18 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
         batch_bytes: args.batch_mb << 20,
         resume: args.resume,
         strict: args.strict,
-        // A shard is a part of a library: `fmgpu merge` tunes the whole.
-        tune: !args.no_tune && args.shard.is_none(),
+        tune: plan.tune(!args.no_tune),
     };
     options.build.analysis.wrist.normalize_scale = !args.no_scale_normalize;
     if args.strict {
-        if let Some(first) = found.skipped.first().or(coverage.missing.first()) {
+        if let Some(first) = plan.skipped_up_front().next() {
             bail!("{} (--strict: nothing written)", first.message);
         }
     }
     let progress = BatchProgress::new("indexing", args.quiet);
     let _cooperate = interrupt::Cooperate::new();
     let tuning_said = std::sync::Once::new();
-    let report = index_files(&backend, &files, &labels, &args.output, &options, &|p| {
+    let report = index_files(&backend, files, &labels, &args.output, &options, &|p| {
         progress.update(p.files_done, p.files_total, p.bytes_done, p.bytes_total);
         if p.tuning && !args.quiet {
             tuning_said.call_once(|| {
@@ -157,11 +151,7 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
         }
         .into());
     }
-    let mut summary: BatchSummary = report.summary();
-    let mut skipped = found.skipped.clone();
-    skipped.extend(coverage.missing.iter().cloned());
-    skipped.append(&mut summary.skipped);
-    summary.skipped = skipped;
+    let summary: BatchSummary = plan.summary(&report);
     if !report.written {
         return args.skips.nothing_done(
             &summary,
@@ -180,7 +170,7 @@ pub fn run(globals: &Globals, args: &IndexArgs) -> anyhow::Result<()> {
         summary.used,
         files.len(),
         args.shard
-            .map(|s| format!(" (shard {s} of {} inputs)", found.files.len()))
+            .map(|s| format!(" (shard {s} of {} inputs)", plan.found.files.len()))
             .unwrap_or_default(),
         report.labels
     );

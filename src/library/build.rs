@@ -392,6 +392,22 @@ impl From<BvhReadError> for FileError {
     }
 }
 
+/// Reads a BVH file for a batch command: the capture and what `read` let through, or a
+/// [`Skip`] with its reason (a frame-count error names the option that accepts it).
+pub fn read_or_skip(path: &Path, read: &ReadOptions) -> Result<(Bvh, Vec<ReadWarning>), Skip> {
+    read_bvh_with(path, read).map_err(|e| {
+        let count = e
+            .parse_error()
+            .is_some_and(|p| p.kind == crate::mocap::BvhErrorKind::FrameCountMismatch);
+        let mut skip = FileError::from(e).skip(path);
+        if count && !read.accept_frame_count {
+            skip.message
+                .push_str("\n  (--accept-frame-count reads the whole frames the file holds)");
+        }
+        skip
+    })
+}
+
 /// Reads and analyses one input file (warnings from `options.read` dropped).
 pub fn analyse_file(path: &Path, options: &BuildOptions) -> Result<Vec<HandTake>, FileError> {
     analyse_file_with_warnings(path, options).map(|(hands, _)| hands)
@@ -580,6 +596,58 @@ pub fn assemble_into<B: Backend>(
         }
     }
     Ok(())
+}
+
+/// What one `fmgpu index` run (or one shard of it) works on: the files of its shard, and
+/// the inputs that are skipped before any is read (paths that could not be searched, CSV
+/// rows naming files that do not exist). Labels are checked against every input, not one
+/// shard's: rows for other shards' files are not missing.
+#[derive(Clone, Debug)]
+pub struct IndexPlan {
+    pub found: crate::batch::Inputs,
+    pub coverage: LabelCoverage,
+    pub shard: Option<crate::batch::Shard>,
+    /// The files to index, in path order.
+    pub files: Vec<PathBuf>,
+}
+
+impl IndexPlan {
+    pub fn new(
+        found: crate::batch::Inputs,
+        labels: &LabelSource,
+        shard: Option<crate::batch::Shard>,
+    ) -> Result<IndexPlan, LabelError> {
+        let coverage = labels.check(&found.files)?;
+        let files = match shard {
+            Some(s) => s.select(&found.files),
+            None => found.files.clone(),
+        };
+        Ok(IndexPlan {
+            found,
+            coverage,
+            shard,
+            files,
+        })
+    }
+
+    /// The skips known before reading: paths not searched, then labelled files missing.
+    pub fn skipped_up_front(&self) -> impl Iterator<Item = &Skip> {
+        self.found.skipped.iter().chain(&self.coverage.missing)
+    }
+
+    /// Whether to tune: a shard is a part of a library, and `fmgpu merge` tunes the whole.
+    pub fn tune(&self, wanted: bool) -> bool {
+        wanted && self.shard.is_none()
+    }
+
+    /// Every input used and skipped with its reason: the up-front skips, then the run's.
+    pub fn summary(&self, report: &IndexReport) -> BatchSummary {
+        let mut summary = report.summary();
+        let mut skipped: Vec<Skip> = self.skipped_up_front().cloned().collect();
+        skipped.append(&mut summary.skipped);
+        summary.skipped = skipped;
+        summary
+    }
 }
 
 /// How a streamed index run goes (see [`index_files`]).

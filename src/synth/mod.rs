@@ -21,6 +21,7 @@
 //! # }
 //! ```
 pub mod assemble;
+pub mod batch;
 pub mod hands;
 pub mod transition;
 pub mod write;
