@@ -33,6 +33,7 @@ fi
 rm -rf target/pyenv
 python3 -m venv target/pyenv
 target/pyenv/bin/python -m pip install --quiet --upgrade "pip>=23"
-target/pyenv/bin/python -m pip install --quiet "pytest==9.2.0"
+# Ray for fmgpu.ray's tests (python/tests/test_ray.py; the package itself does not need it).
+target/pyenv/bin/python -m pip install --quiet "pytest==9.2.0" "ray==2.60.0"
 CARGO_TARGET_DIR="$PWD/target" target/pyenv/bin/python -m pip install --quiet ./python
 target/pyenv/bin/python -m pytest -q python/tests

@@ -135,34 +135,49 @@ def _wait_for_attempt(status, task, timeout=60.0):
     pytest.fail(f"no attempt of {task} started within {timeout} s")
 
 
-def test_killed_worker_is_retried(archive, local_ray, gestures_lib, tmp_path):
-    cli(archive, "synth", "freeform", "--library", gestures_lib, "-o", "cli-out-kill",
-        "--report", "cli-report-kill.json", ok=(3,))
-    status = tmp_path / "status"
+def _run_and_kill(task, run, status):
+    """Runs `run` in a thread, SIGKILLs the worker of the first attempt of `task` as soon as
+    it has started, and returns run's result once Ray has retried the task."""
     result = {}
 
-    def run():
+    def target():
         try:
-            result["r"] = fmgpu.ray.synth_archive("freeform", gestures_lib, "ray-out-kill",
-                                                  num_tasks=2, status_dir=status)
+            result["r"] = run()
         except BaseException as e:  # reported by the assertion below
             result["error"] = e
 
-    runner = threading.Thread(target=run)
+    runner = threading.Thread(target=target)
     runner.start()
-    first = _wait_for_attempt(status, "synth-1")
+    first = _wait_for_attempt(status, task)
     os.kill(first["pid"], signal.SIGKILL)
     runner.join(timeout=300)
-    assert not runner.is_alive(), "synth_archive did not finish after the kill"
-    assert "error" not in result, f"synth_archive failed: {result.get('error')!r}"
-    r = result["r"]
-
-    attempts = [json.loads(p.read_text()) for p in status.glob("synth-1.*.json")]
+    assert not runner.is_alive(), "the run did not finish after the kill"
+    assert "error" not in result, f"the run failed: {result.get('error')!r}"
+    attempts = [json.loads(p.read_text()) for p in status.glob(f"{task}.*.json")]
     killed = [a for a in attempts if a["pid"] == first["pid"]]
     assert killed and "seconds" not in killed[0], "the kill came after the task had finished"
     retried = [a for a in attempts if a["pid"] != first["pid"]]
-    assert retried and "seconds" in retried[0], f"no finished retry of the task: {attempts}"
+    assert retried and "seconds" in retried[0], f"no finished retry of {task}: {attempts}"
+    return result["r"]
 
+
+def test_killed_index_worker_is_retried(archive, local_ray, tmp_path):
+    cli(archive, "index", "gestures", "freeform", "--labels", "labels.csv", "-o",
+        "one-kill.fmlib", ok=(3,))
+    status = tmp_path / "status"
+    r = _run_and_kill("shard-2-of-2", lambda: fmgpu.ray.index_archive(
+        ["gestures", "freeform"], "ray-kill.fmlib", num_shards=2, labels="labels.csv",
+        backend="cpu", status_dir=status), status)
+    assert r["used"] == 32 and len(r["skipped"]) == 1
+    assert Path("ray-kill.fmlib").read_bytes() == Path("one-kill.fmlib").read_bytes()
+
+
+def test_killed_synth_worker_is_retried(archive, local_ray, gestures_lib, tmp_path):
+    cli(archive, "synth", "freeform", "--library", gestures_lib, "-o", "cli-out-kill",
+        "--report", "cli-report-kill.json", ok=(3,))
+    status = tmp_path / "status"
+    r = _run_and_kill("synth-1", lambda: fmgpu.ray.synth_archive(
+        "freeform", gestures_lib, "ray-out-kill", num_tasks=2, status_dir=status), status)
     assert r["used"] == 8
     assert outputs("ray-out-kill") == outputs("cli-out-kill")
     assert r["reports"] == [
