@@ -164,8 +164,7 @@ def index_archive(
     >>> ray.init(num_cpus=2)
     >>> r = fmgpu.ray.index_archive("archive/", "archive.fmlib", num_shards=4,
     ...                             labels="archive/labels.csv")
-    >>> r["used"], [s["reason"] for s in r["skipped"]], round(r["files_per_s"])
-    (503, ['malformed'], 61)
+    >>> r["used"], [(s["path"], s["reason"]) for s in r["skipped"]], r["files_per_s"]
     """
     ray = _ray()
     t0 = time.perf_counter()
@@ -213,8 +212,7 @@ def index_archive(
             "no segments with finger motion in the inputs; nothing written"
             + (f" (skipped: {why})" if why else ""))
     m0 = time.perf_counter()
-    with _in_dir(cwd):
-        merged = fmgpu.merge_libraries(written, out, tune=tune, backend=backend)
+    merged = fmgpu.merge_libraries(written, out, tune=tune, backend=backend)
     merged["seconds"] = time.perf_counter() - m0
     if not keep_parts:
         shutil.rmtree(parts_dir, ignore_errors=True)
@@ -252,8 +250,7 @@ def synth_archive(
     ``host``, ``pid``, ``seconds``), ``seconds`` and ``files_per_s``.
 
     >>> r = fmgpu.ray.synth_archive("bodies/", "archive.fmlib", "out/", num_tasks=4)
-    >>> r["used"], [s["reason"] for s in r["skipped"]]
-    (99, ['malformed'])
+    >>> r["used"], [(s["path"], s["reason"]) for s in r["skipped"]]
     """
     ray = _ray()
     t0 = time.perf_counter()

@@ -123,21 +123,9 @@ fn open_backend(py: Python<'_>, name: &str) -> PyResult<AnyBackend> {
 /// A path, or a list of paths (files, or folders searched recursively for `*.bvh`, in
 /// path order, as the CLI finds them).
 fn bvh_inputs(paths: &Bound<'_, PyAny>) -> PyResult<Vec<PathBuf>> {
-    let given: Vec<PathBuf> = match paths.extract::<PathBuf>() {
-        Ok(p) => vec![p],
-        Err(_) => paths.extract()?,
-    };
-    let found = fmgpu::batch::find_inputs(&given, "bvh");
+    let found = find_bvh(paths.py(), &given_paths(paths)?);
     if found.files.is_empty() {
-        let why: Vec<String> = found.skipped.iter().map(|s| s.message.clone()).collect();
-        return Err(err::<BvhError>(format!(
-            "no .bvh files found in the inputs given{}",
-            if why.is_empty() {
-                String::new()
-            } else {
-                format!(" ({})", why.join("; "))
-            }
-        )));
+        return Err(no_inputs(&found));
     }
     Ok(found.files)
 }
@@ -730,8 +718,7 @@ impl PyLibrary {
     /// what `--errors` writes) and `notes`.
     ///
     /// >>> r = lib.synth_files("takes/", "out/")
-    /// >>> r["used"], [s["reason"] for s in r["skipped"]]
-    /// (11, ['malformed'])
+    /// >>> r["used"], [(s["path"], s["reason"]) for s in r["skipped"]]
     #[pyo3(signature = (paths, out, *, transitions="local", hand="both", method="frames", hand_map=None))]
     #[allow(clippy::too_many_arguments)]
     fn synth_files<'py>(
@@ -745,7 +732,7 @@ impl PyLibrary {
         hand_map: Option<PathBuf>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let given = given_paths(paths)?;
-        let (jobs, skipped) = plan_jobs(&given, &out)?;
+        let (jobs, skipped) = plan_jobs(py, &given, &out)?;
         self.run_jobs(py, jobs, skipped, transitions, hand, method, hand_map)
     }
 
@@ -753,8 +740,7 @@ impl PyLibrary {
     /// each task of `fmgpu.ray.synth_archive` runs on its part of the inputs.
     ///
     /// >>> plan = fmgpu.synth_plan("takes/", "out/")
-    /// >>> lib.synth_jobs(plan["jobs"][:8])["used"]
-    /// 8
+    /// >>> lib.synth_jobs(plan["jobs"][:8])["reports"]
     #[pyo3(signature = (jobs, *, transitions="local", hand="both", method="frames", hand_map=None))]
     fn synth_jobs<'py>(
         &self,
@@ -1026,13 +1012,23 @@ fn given_paths(paths: &Bound<'_, PyAny>) -> PyResult<Vec<PathBuf>> {
 
 /// What `fmgpu synth` would do with `given` and `-o out`: the jobs, and the paths that
 /// could not be searched.
-fn plan_jobs(given: &[PathBuf], out: &std::path::Path) -> PyResult<(Vec<SynthJob>, Vec<Skip>)> {
-    let found = fmgpu::batch::find_inputs(given, "bvh");
+fn plan_jobs(
+    py: Python<'_>,
+    given: &[PathBuf],
+    out: &std::path::Path,
+) -> PyResult<(Vec<SynthJob>, Vec<Skip>)> {
+    let found = find_bvh(py, given);
     if found.files.is_empty() {
         return Err(no_inputs(&found));
     }
     let jobs = plan_outputs(given, &found.files, out).map_err(err::<BvhError>)?;
     Ok((jobs, found.skipped))
+}
+
+/// The CLI's search for inputs (a walk of folders, maybe on a network filesystem: the GIL
+/// is released meanwhile).
+fn find_bvh(py: Python<'_>, given: &[PathBuf]) -> fmgpu::batch::Inputs {
+    py.allow_threads(|| fmgpu::batch::find_inputs(given, "bvh"))
 }
 
 fn no_inputs(found: &fmgpu::batch::Inputs) -> PyErr {
@@ -1055,11 +1051,10 @@ fn skips_json(skips: &[Skip]) -> serde_json::Value {
 /// `*.bvh`), each once, in path order, and the paths that could not be searched.
 ///
 /// >>> fmgpu.find_inputs(["archive/"])["files"][:2]
-/// ['archive/beat_00.bvh', 'archive/beat_01.bvh']
 #[pyfunction]
 fn find_inputs<'py>(py: Python<'py>, paths: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
     let given = given_paths(paths)?;
-    let found = fmgpu::batch::find_inputs(&given, "bvh");
+    let found = find_bvh(py, &given);
     let files: Vec<String> = found
         .files
         .iter()
@@ -1081,7 +1076,7 @@ fn synth_plan<'py>(
     out: PathBuf,
 ) -> PyResult<Bound<'py, PyDict>> {
     let given = given_paths(paths)?;
-    let (jobs, skipped) = plan_jobs(&given, &out)?;
+    let (jobs, skipped) = plan_jobs(py, &given, &out)?;
     let d = PyDict::new(py);
     let pairs: Vec<(String, String)> = jobs
         .iter()
@@ -1109,8 +1104,7 @@ fn synth_plan<'py>(
 /// `active`, `labels`, `resumed`. Shards are not tuned (`merge_libraries` tunes).
 ///
 /// >>> r = fmgpu.index_shard("archive/", "part1.fmlib", shard=(1, 4), labels="archive/labels.csv")
-/// >>> r["used"], r["files"], [s["reason"] for s in r["skipped"]]
-/// (61, 62, ['malformed'])
+/// >>> r["used"], r["files"], [(s["path"], s["reason"]) for s in r["skipped"]]
 #[pyfunction]
 #[pyo3(signature = (paths, out, *, shard=None, labels=None, label_regex=None, hand="both", backend="auto", hand_map=None, tune=true, resume=false, batch_mb=32))]
 #[allow(clippy::too_many_arguments)]
@@ -1129,7 +1123,7 @@ fn index_shard<'py>(
     batch_mb: u64,
 ) -> PyResult<Bound<'py, PyAny>> {
     let given = given_paths(paths)?;
-    let found = fmgpu::batch::find_inputs(&given, "bvh");
+    let found = find_bvh(py, &given);
     if found.files.is_empty() {
         return Err(no_inputs(&found));
     }
@@ -1200,8 +1194,8 @@ fn index_shard<'py>(
 /// bytes), tuned as `fmgpu merge` tunes it unless `tune=False`. Returns `sources`,
 /// `segments` and `tuned` (the hands tuned).
 ///
-/// >>> fmgpu.merge_libraries(["part1.fmlib", "part2.fmlib"], "archive.fmlib", backend="cpu")
-/// {'output': 'archive.fmlib', 'sources': 124, 'segments': 868, 'tuned': ['left', 'right']}
+/// >>> fmgpu.merge_libraries(["part1.fmlib", "part2.fmlib"], "archive.fmlib", backend="cpu")["tuned"]
+/// ['left', 'right']
 #[pyfunction]
 #[pyo3(signature = (parts, out, *, tune=true, backend="auto"))]
 fn merge_libraries<'py>(
