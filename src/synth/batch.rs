@@ -244,7 +244,8 @@ impl<'a, B: Backend> BatchSynth<'a, B> {
             read_skips.into_iter().map(|s| s.map(Err)).collect();
         for (input, per_hand) in inputs.iter().zip(estimates) {
             let job = &jobs[input.job];
-            finished[input.job] = Some(self.finish(job, input, &per_hand).map_err(|e| Skip {
+            let report = self.finish(job, input, &per_hand, &mut result.read_warnings);
+            finished[input.job] = Some(report.map_err(|e| Skip {
                 path: job.input.clone(),
                 reason: SkipReason::OutputFailed,
                 message: format!("{}: {e}", job.input.display()),
@@ -340,6 +341,7 @@ impl<'a, B: Backend> BatchSynth<'a, B> {
         job: &SynthJob,
         input: &Input,
         estimates: &[TakeEstimate],
+        read_warnings: &mut Vec<ReadWarning>,
     ) -> Result<FileReport, String> {
         let library = self.library;
         let frames = input.bvh.motion.num_frames;
@@ -362,7 +364,11 @@ impl<'a, B: Backend> BatchSynth<'a, B> {
             .map_err(|e| format!("writing {}: {}", job.output.display(), chain(&e)))?;
 
         let truth = match &self.truth {
-            Some(p) => Some(read_or_skip(p, &self.read).map_err(|s| s.message)?.0),
+            Some(p) => {
+                let (bvh, warnings) = read_or_skip(p, &self.read).map_err(|s| s.message)?;
+                read_warnings.extend(warnings);
+                Some(bvh)
+            }
             None => None,
         };
         let mut hands = Vec::new();
