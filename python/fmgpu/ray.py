@@ -122,6 +122,17 @@ def _remote(ray, fn, max_retries: int, num_cpus: float):
     return ray.remote(max_retries=max_retries, retry_exceptions=False, num_cpus=num_cpus)(fn)
 
 
+def _get(ray, refs):
+    """The tasks' results; an fmgpu error in a task (the same on every try, so not retried)
+    is raised as itself, its message naming the file and line, not wrapped in Ray's."""
+    try:
+        return ray.get(refs)
+    except ray.exceptions.RayTaskError as e:
+        if isinstance(e.cause, fmgpu.FmgpuError):
+            raise e.cause from None
+        raise
+
+
 def _default_parts(ray) -> int:
     return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
@@ -192,7 +203,7 @@ def index_archive(
     parts = [os.path.join(parts_dir, f"part{k}-of-{n}.fmlib") for k in range(1, n + 1)]
     refs = [task.remote(given, parts[k - 1], (k, n), options, cwd, status)
             for k in range(1, n + 1)]
-    results = ray.get(refs)
+    results = _get(ray, refs)
 
     order = {f: i for i, f in enumerate(found["files"])}
     up_front = results[0][0]["skipped"][: results[0][0]["skipped_up_front"]]
@@ -270,7 +281,7 @@ def synth_archive(
     task = _remote(ray, _synth_task, max_retries, num_cpus)
     refs = [task.remote(i, s, os.fspath(library), backend, options, cwd, status)
             for i, s in enumerate(slices)]
-    results = ray.get(refs)
+    results = _get(ray, refs)
     reports: List[Any] = []
     skipped = list(plan["skipped"])
     notes: List[str] = []

@@ -126,6 +126,15 @@ def test_synth_archive_equals_cli(archive, local_ray, gestures_lib):
                             for e in r["reports"]]
 
 
+def test_an_fmgpu_error_in_a_task_is_raised_as_itself(archive, local_ray):
+    with pytest.raises(fmgpu.LabelError, match="missing.csv") as e:
+        fmgpu.ray.index_archive("gestures", "never.fmlib", num_shards=2, labels="missing.csv")
+    assert not isinstance(e.value, ray.exceptions.RayTaskError)
+    with pytest.raises(fmgpu.LibraryError, match="nope.fmlib"):
+        fmgpu.ray.synth_archive("freeform", "nope.fmlib", "never-out", num_tasks=2)
+    assert not Path("never.fmlib").exists() and not Path("never-out").exists()
+
+
 def _wait_for_attempt(status, task, timeout=60.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
