@@ -58,6 +58,13 @@ pub struct Centroid {
 
 impl Centroid {
     fn fit<'a>(rows: impl Iterator<Item = &'a FeatureRow> + Clone) -> Option<Centroid> {
+        Self::fit_with_angles(rows).map(|(c, _)| c)
+    }
+
+    /// [`Centroid::fit`], and each row's angle to the mean orientation (in row order).
+    fn fit_with_angles<'a>(
+        rows: impl Iterator<Item = &'a FeatureRow> + Clone,
+    ) -> Option<(Centroid, Vec<f32>)> {
         let orientation_mean = mean_quat(rows.clone().map(|r| r.orientation))?;
         let mut mean = [0.0; 5];
         let mut std = [0.0; 5];
@@ -68,16 +75,18 @@ impl Centroid {
             std[f] = guard_std(s, m, SCALAR_STD_FLOOR);
             count = n;
         }
-        let sq: f32 = rows
-            .map(|r| angle_between(r.orientation, orientation_mean).powi(2))
-            .sum();
-        Some(Centroid {
+        let angles: Vec<f32> = rows
+            .map(|r| angle_between(r.orientation, orientation_mean))
+            .collect();
+        let sq: f32 = angles.iter().map(|a| a.powi(2)).sum();
+        let centroid = Centroid {
             count,
             mean,
             std,
             orientation_mean,
             orientation_std: (sq / count as f32).sqrt().max(ANGLE_STD_FLOOR),
-        })
+        };
+        Some((centroid, angles))
     }
 
     /// z_f for the five scalars and the orientation (Eq. 6–8), with σ overridable.
@@ -128,18 +137,25 @@ impl TypeModel {
                 m.push(r);
             }
         }
-        let centroids: Vec<Option<Centroid>> = members
+        let (centroids, angles): (Vec<Option<Centroid>>, Vec<Vec<f32>>) = members
             .iter()
-            .map(|m| Centroid::fit(m.iter().copied()))
-            .collect();
-        // Pooled within-type variance: Σ_T Σ_{i∈T} (f_i − μ_T)² / N.
+            .map(|m| match Centroid::fit_with_angles(m.iter().copied()) {
+                Some((c, a)) => (Some(c), a),
+                None => (None, Vec::new()),
+            })
+            .unzip();
+        // Pooled within-type variance: Σ_T Σ_{i∈T} (f_i − μ_T)² / N, the orientation's
+        // from the angles the centroids measured (each type's rows in row order).
         let mut sq = [0.0f64; 6];
+        let mut next = vec![0usize; n_types];
         for (r, &l) in rows.iter().zip(labels) {
             if let Some(Some(c)) = centroids.get(l as usize) {
                 for (f, acc) in sq.iter_mut().take(5).enumerate() {
                     *acc += ((r.scalars[f] - c.mean[f]) as f64).powi(2);
                 }
-                sq[5] += (angle_between(r.orientation, c.orientation_mean) as f64).powi(2);
+                let l = l as usize;
+                sq[5] += (angles[l][next[l]] as f64).powi(2);
+                next[l] += 1;
             }
         }
         let n = rows.len().max(1) as f64;

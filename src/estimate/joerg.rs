@@ -164,26 +164,31 @@ pub fn fit_weights(matrices: &[Vec<f32>; 4], class: &[u32], transition_scale: f3
     let scaled: [Vec<f32>; 4] =
         std::array::from_fn(|k| matrices[k].iter().map(|d| d / scales[k]).collect());
     let mut best = ([0.25f32; 4], -1.0f32);
+    let mut cost = vec![0.0f32; n];
     for w in grid {
         let total: f32 = w.iter().sum();
         let w = w.map(|x| x / total);
         let correct = (0..n)
             .filter(|&q| {
-                // The nearest other segment (first of equals, as `min_by` would keep).
-                let mut nearest = None;
-                let mut best_cost = f32::INFINITY;
-                for r in (0..n).filter(|&r| r != q) {
-                    let i = q * n + r;
-                    let c = w[0] * scaled[0][i]
-                        + w[1] * scaled[1][i]
-                        + w[2] * scaled[2][i]
-                        + w[3] * scaled[3][i];
-                    if nearest.is_none() || c < best_cost {
-                        nearest = Some(r);
-                        best_cost = c;
-                    }
+                // Every cost of the row first (plain arithmetic LLVM vectorises), then the
+                // nearest other segment: the first of equals, as a running `<` keeps.
+                let row = |k: usize| &scaled[k][q * n..(q + 1) * n];
+                let (s0, s1, s2, s3) = (row(0), row(1), row(2), row(3));
+                for (r, c) in cost.iter_mut().enumerate() {
+                    *c = w[0] * s0[r] + w[1] * s1[r] + w[2] * s2[r] + w[3] * s3[r];
                 }
-                nearest.is_some_and(|r| class[r] == class[q])
+                let first = usize::from(q == 0);
+                if first >= n {
+                    return false;
+                }
+                let low = cost[..q]
+                    .iter()
+                    .chain(&cost[q + 1..])
+                    .fold(cost[first], |m, &c| if c < m { c } else { m });
+                let nearest = (first..n)
+                    .find(|&r| r != q && cost[r] == low)
+                    .unwrap_or(first);
+                class[nearest] == class[q]
             })
             .count();
         let acc = if n > 0 {
