@@ -284,19 +284,20 @@ pub fn decide_scores(scores: &[f32], scorer: Scorer) -> Option<TypeDecision> {
     Some(d)
 }
 
-/// Leave-one-out accuracy of `scorer` over labelled active rows: each row is classified by
-/// a model fitted on all the others, and counts as right when its type is among the `top`
-/// best-scoring ones (1: the estimate itself). `held_out` limits which rows are left out
-/// (all of them when `None`), to bound the cost on large libraries.
-pub fn leave_one_out_accuracy(
+/// Leave-one-out accuracy of each of `scorers` over labelled active rows: each row is
+/// classified by a model fitted on all the others (one fit per row, shared by the
+/// scorers), and counts as right when its type is among the `top` best-scoring ones; per
+/// scorer (that share, the share with the estimate itself right). `held_out` limits which
+/// rows are left out (all of them when `None`), to bound the cost on large libraries.
+pub fn leave_one_out_accuracies(
     rows: &[FeatureRow],
     labels: &[u32],
     n_types: usize,
     k: usize,
-    scorer: Scorer,
+    scorers: &[Scorer],
     top: usize,
     held_out: Option<&[usize]>,
-) -> f32 {
+) -> Vec<(f32, f32)> {
     let all: Vec<usize>;
     let held = match held_out {
         Some(h) => h,
@@ -306,18 +307,20 @@ pub fn leave_one_out_accuracy(
         }
     };
     if held.is_empty() {
-        return 0.0;
+        return vec![(0.0, 0.0); scorers.len()];
     }
-    let correct = held
-        .iter()
-        .filter(|&&i| {
-            let (r, l) = without(rows, labels, i);
-            let model = TypeModel::fit(&r, &l, n_types, k);
+    let mut correct = vec![(0usize, 0usize); scorers.len()];
+    for &i in held {
+        let (r, l) = without(rows, labels, i);
+        let model = TypeModel::fit(&r, &l, n_types, k);
+        for (&scorer, (in_top, exact)) in scorers.iter().zip(&mut correct) {
             let ranked = ranking(&model.scores(&rows[i], scorer));
-            ranked.iter().take(top.max(1)).any(|&t| t == labels[i])
-        })
-        .count();
-    correct as f32 / held.len() as f32
+            *in_top += usize::from(ranked.iter().take(top.max(1)).any(|&t| t == labels[i]));
+            *exact += usize::from(ranked.first() == Some(&labels[i]));
+        }
+    }
+    let share = |n: usize| n as f32 / held.len() as f32;
+    correct.iter().map(|&(t, e)| (share(t), share(e))).collect()
 }
 
 fn without(rows: &[FeatureRow], labels: &[u32], i: usize) -> (Vec<FeatureRow>, Vec<u32>) {
@@ -346,17 +349,18 @@ pub fn choose_scorer(
     top: usize,
     held_out: Option<&[usize]>,
 ) -> (Scorer, Vec<(Scorer, f32)>) {
-    let top = top.max(1);
     let scored: Vec<(Scorer, f32, f32)> = Scorer::ALL
         .iter()
-        .map(|&s| {
-            let recall = leave_one_out_accuracy(rows, labels, n_types, k, s, top, held_out);
-            let exact = match top {
-                1 => recall,
-                _ => leave_one_out_accuracy(rows, labels, n_types, k, s, 1, held_out),
-            };
-            (s, recall, exact)
-        })
+        .zip(leave_one_out_accuracies(
+            rows,
+            labels,
+            n_types,
+            k,
+            &Scorer::ALL,
+            top,
+            held_out,
+        ))
+        .map(|(&s, (recall, exact))| (s, recall, exact))
         .collect();
     let mut best = scored[0];
     for &c in &scored[1..] {
@@ -423,8 +427,8 @@ mod tests {
             assert_eq!(m.classify(&row(5.1, 5.0), s).unwrap().label, 1, "{s:?}");
         }
         assert_eq!(
-            leave_one_out_accuracy(&rows, &labels, 2, 3, Scorer::Pooled, 1, None),
-            1.0
+            leave_one_out_accuracies(&rows, &labels, 2, 3, &[Scorer::Pooled], 1, None),
+            vec![(1.0, 1.0)]
         );
     }
 

@@ -132,6 +132,16 @@ impl PhaseClassifier {
         }
     }
 
+    /// This fit read as `choice` when that is the same kind of classifier (another Eq. 1
+    /// rule of the same model, or another scorer of the same features model).
+    fn rechosen(&self, choice: PhaseChoice) -> Option<PhaseClassifier> {
+        match (self, choice) {
+            (Self::Eq1(m, _), PhaseChoice::Eq1(rule)) => Some(Self::Eq1(m.clone(), rule)),
+            (Self::Features(m, _), PhaseChoice::Features(s)) => Some(Self::Features(m.clone(), s)),
+            _ => None,
+        }
+    }
+
     pub fn choice(&self) -> PhaseChoice {
         match self {
             Self::Eq1(_, r) => PhaseChoice::Eq1(*r),
@@ -140,38 +150,50 @@ impl PhaseClassifier {
     }
 }
 
-/// Leave-one-out phase accuracy of `choice` over the rows at `held` (each classified by a
-/// classifier fitted on all the other rows).
-pub fn phase_loo_accuracy(
+/// Leave-one-out phase accuracy of each of `choices` over the rows at `held` (each row
+/// classified by classifiers fitted on all the other rows: one fit per kind of classifier
+/// and row, shared by the rules or scorers that only read it differently).
+pub fn phase_loo_accuracies(
     rows: &[FeatureRow],
     phases: &[Phase],
-    choice: PhaseChoice,
+    choices: &[PhaseChoice],
     k: usize,
     held: &[usize],
-) -> f32 {
+) -> Vec<f32> {
     if held.is_empty() {
-        return 0.0;
+        return vec![0.0; choices.len()];
     }
-    let correct = held
+    let mut correct = vec![0usize; choices.len()];
+    for &i in held {
+        let r: Vec<FeatureRow> = rows
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .map(|(_, r)| *r)
+            .collect();
+        let p: Vec<Phase> = phases
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .map(|(_, p)| *p)
+            .collect();
+        let mut fitted: Vec<PhaseClassifier> = Vec::new();
+        for (&choice, n) in choices.iter().zip(&mut correct) {
+            let classifier = match fitted.iter().find_map(|f| f.rechosen(choice)) {
+                Some(c) => Some(c),
+                None => {
+                    let c = PhaseClassifier::fit(&r, &p, choice, k);
+                    fitted.extend(c.clone());
+                    c
+                }
+            };
+            *n += usize::from(classifier.is_some_and(|c| c.classify(&rows[i]).phase == phases[i]));
+        }
+    }
+    correct
         .iter()
-        .filter(|&&i| {
-            let r: Vec<FeatureRow> = rows
-                .iter()
-                .enumerate()
-                .filter(|(j, _)| *j != i)
-                .map(|(_, r)| *r)
-                .collect();
-            let p: Vec<Phase> = phases
-                .iter()
-                .enumerate()
-                .filter(|(j, _)| *j != i)
-                .map(|(_, p)| *p)
-                .collect();
-            PhaseClassifier::fit(&r, &p, choice, k)
-                .is_some_and(|c| c.classify(&rows[i]).phase == phases[i])
-        })
-        .count();
-    correct as f32 / held.len() as f32
+        .map(|&n| n as f32 / held.len() as f32)
+        .collect()
 }
 
 /// Settings of the phase and type stages.
@@ -319,9 +341,17 @@ impl Model {
             PhaseChoice::Auto => {
                 let (rows, ph) = sample_rows(&phase_rows, &phases, options.auto_max_rows);
                 let held = spread_sample(rows.len(), options.auto_max_held_out);
-                let acc: Vec<(PhaseChoice, f32)> = PhaseChoice::all()
-                    .into_iter()
-                    .map(|c| (c, phase_loo_accuracy(&rows, &ph, c, options.knn_k, &held)))
+                let choices = PhaseChoice::all();
+                let acc: Vec<(PhaseChoice, f32)> = choices
+                    .iter()
+                    .copied()
+                    .zip(phase_loo_accuracies(
+                        &rows,
+                        &ph,
+                        &choices,
+                        options.knn_k,
+                        &held,
+                    ))
                     .collect();
                 (best_of(&acc), acc)
             }
