@@ -136,7 +136,7 @@ impl PhaseClassifier {
     /// rule of the same model, or another scorer of the same features model).
     fn rechosen(&self, choice: PhaseChoice) -> Option<PhaseClassifier> {
         match (self, choice) {
-            (Self::Eq1(m, _), PhaseChoice::Eq1(rule)) => Some(Self::Eq1(m.clone(), rule)),
+            (Self::Eq1(m, _), PhaseChoice::Eq1(rule)) => Some(Self::Eq1(*m, rule)),
             (Self::Features(m, _), PhaseChoice::Features(s)) => Some(Self::Features(m.clone(), s)),
             _ => None,
         }
