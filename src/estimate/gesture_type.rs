@@ -311,7 +311,7 @@ pub fn leave_one_out_accuracies(
     }
     let mut correct = vec![(0usize, 0usize); scorers.len()];
     for &i in held {
-        let (r, l) = without(rows, labels, i);
+        let (r, l) = (without(rows, i), without(labels, i));
         let model = TypeModel::fit(&r, &l, n_types, k);
         for (&scorer, (in_top, exact)) in scorers.iter().zip(&mut correct) {
             let ranked = ranking(&model.scores(&rows[i], scorer));
@@ -323,18 +323,10 @@ pub fn leave_one_out_accuracies(
     correct.iter().map(|&(t, e)| (share(t), share(e))).collect()
 }
 
-fn without(rows: &[FeatureRow], labels: &[u32], i: usize) -> (Vec<FeatureRow>, Vec<u32>) {
-    let r = rows
-        .iter()
-        .enumerate()
-        .filter(|(j, _)| *j != i)
-        .map(|(_, r)| *r);
-    let l = labels
-        .iter()
-        .enumerate()
-        .filter(|(j, _)| *j != i)
-        .map(|(_, l)| *l);
-    (r.collect(), l.collect())
+/// `items` without its entry `i` (the rows of a leave-one-out fit).
+pub(crate) fn without<T: Copy>(items: &[T], i: usize) -> Vec<T> {
+    let (before, after) = items.split_at(i.min(items.len()));
+    before.iter().chain(after.iter().skip(1)).copied().collect()
 }
 
 /// The scorer with the best leave-one-out accuracy on this library, and every scorer's

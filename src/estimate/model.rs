@@ -2,7 +2,9 @@
 //! the scorer to use, and the candidate sets retrieval searches. Fitting takes a filter, so
 //! cross-validation fits the very same model on the library minus the held-out segments.
 use super::candidates::{groups_for, Context, Group, PassiveContext};
-use super::gesture_type::{choose_scorer, decide_scores, ranking, Scorer, TypeDecision, TypeModel};
+use super::gesture_type::{
+    choose_scorer, decide_scores, ranking, without, Scorer, TypeDecision, TypeModel,
+};
 use super::phase::{PhaseDecision, PhaseModel, PhaseRule};
 use super::stats::FeatureRow;
 use crate::engine::SegmentFeatures;
@@ -165,18 +167,7 @@ pub fn phase_loo_accuracies(
     }
     let mut correct = vec![0usize; choices.len()];
     for &i in held {
-        let r: Vec<FeatureRow> = rows
-            .iter()
-            .enumerate()
-            .filter(|(j, _)| *j != i)
-            .map(|(_, r)| *r)
-            .collect();
-        let p: Vec<Phase> = phases
-            .iter()
-            .enumerate()
-            .filter(|(j, _)| *j != i)
-            .map(|(_, p)| *p)
-            .collect();
+        let (r, p) = (without(rows, i), without(phases, i));
         let mut fitted: Vec<PhaseClassifier> = Vec::new();
         for (&choice, n) in choices.iter().zip(&mut correct) {
             let classifier = match fitted.iter().find_map(|f| f.rechosen(choice)) {
