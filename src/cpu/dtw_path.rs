@@ -2,10 +2,30 @@
 //! and its backtracked warping path (the reference), and [`directions_path`], the shader's
 //! own scheme of two rolling cost rows and a 2-bit direction per cell. Both share the
 //! tie-break: diagonal, then (i−1, j), then (i, j−1).
-use crate::engine::DtwOptions;
+use super::dtw::frame_cost;
+use crate::engine::{DtwOptions, FrameCost};
 
 /// Accumulated costs, row-major `n × m`; cells outside the band are +∞.
 pub fn cost_matrix(q: &[f32], r: &[f32], dim: usize, opts: &DtwOptions) -> Vec<f32> {
+    // The retrieval spaces' widths get the tile kernels' fixed-width cost (the same sums in
+    // the same order as `FrameCost::between`, so the same values), which the compiler
+    // unrolls; anything else the general one.
+    match (dim, opts.cost) {
+        (4, FrameCost::Quaternion) => accumulate(q, r, dim, opts, frame_cost::<4, true>),
+        (7, FrameCost::Quaternion) => accumulate(q, r, dim, opts, frame_cost::<7, true>),
+        (3, FrameCost::SquaredEuclidean) => accumulate(q, r, dim, opts, frame_cost::<3, false>),
+        _ => accumulate(q, r, dim, opts, |a, b| opts.cost.between(a, b)),
+    }
+}
+
+#[inline(always)]
+fn accumulate(
+    q: &[f32],
+    r: &[f32],
+    dim: usize,
+    opts: &DtwOptions,
+    cost: impl Fn(&[f32], &[f32]) -> f32,
+) -> Vec<f32> {
     let n = q.len() / dim;
     let m = r.len() / dim;
     let inf = f32::INFINITY;
@@ -16,9 +36,7 @@ pub fn cost_matrix(q: &[f32], r: &[f32], dim: usize, opts: &DtwOptions) -> Vec<f
             if i.abs_diff(j) > w {
                 continue;
             }
-            let c = opts
-                .cost
-                .between(&q[i * dim..(i + 1) * dim], &r[j * dim..(j + 1) * dim]);
+            let c = cost(&q[i * dim..(i + 1) * dim], &r[j * dim..(j + 1) * dim]);
             let left = if j > 0 { acc[i * m + j - 1] } else { inf };
             let up = if i > 0 { acc[(i - 1) * m + j] } else { inf };
             let diag = if i > 0 && j > 0 {

@@ -41,39 +41,38 @@ pub struct CpuPointRefs {
 
 impl CpuPointRefs {
     pub(crate) fn new(points: &Points, groups: &[u32]) -> Self {
-        let (d4, rows) = padded_rows(points);
+        let d4 = points.dim().div_ceil(4);
+        let rows_per_block = d4 * 4;
         let len = points.len();
         let nb = len.div_ceil(LANES);
-        let mut blocks = vec![[0.0f32; LANES]; nb * d4 * 4];
-        for (i, row) in rows.chunks_exact(d4.max(1)).enumerate().take(len) {
-            let block = &mut blocks[(i / LANES) * d4 * 4..][..d4 * 4];
-            for (c, v) in row.iter().enumerate() {
-                for x in 0..4 {
-                    block[c * 4 + x][i % LANES] = v[x];
+        // Zeros pad each reference to whole vec4s (they add nothing to a squared
+        // difference) and the last block to whole lanes.
+        let mut blocks = vec![[0.0f32; LANES]; nb * rows_per_block];
+        let boxes = nb.div_ceil(LANES);
+        let mut low = vec![[f32::INFINITY; LANES]; boxes * rows_per_block];
+        let mut high = vec![[f32::NEG_INFINITY; LANES]; boxes * rows_per_block];
+        for (b, block) in blocks.chunks_exact_mut(rows_per_block.max(1)).enumerate() {
+            let first = b * LANES;
+            let lanes = LANES.min(len - first);
+            for (lane, i) in (first..first + lanes).enumerate() {
+                for (x, &v) in points.row(i).iter().enumerate() {
+                    block[x][lane] = v;
                 }
+            }
+            let at = (b / LANES) * rows_per_block;
+            for (x, values) in block.iter().enumerate() {
+                // min/max skip a NaN value, so a box stays a box.
+                let (lo, hi) = values[..lanes]
+                    .iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
+                        (lo.min(v), hi.max(v))
+                    });
+                low[at + x][b % LANES] = lo;
+                high[at + x][b % LANES] = hi;
             }
         }
         let mut padded = groups.to_vec();
         padded.resize(nb * LANES, 0);
-        let rows_per_box = d4 * 4;
-        let boxes = nb.div_ceil(LANES);
-        let mut low = vec![[f32::INFINITY; LANES]; boxes * rows_per_box];
-        let mut high = vec![[f32::NEG_INFINITY; LANES]; boxes * rows_per_box];
-        for (i, row) in rows.chunks_exact(d4.max(1)).enumerate().take(len) {
-            let b = i / LANES;
-            let at = (b / LANES) * rows_per_box;
-            for (c, v) in row.iter().enumerate() {
-                for x in 0..4 {
-                    // min/max skip a NaN value, so a box stays a box.
-                    let (lo, hi) = (
-                        &mut low[at + c * 4 + x][b % LANES],
-                        &mut high[at + c * 4 + x][b % LANES],
-                    );
-                    *lo = lo.min(v[x]);
-                    *hi = hi.max(v[x]);
-                }
-            }
-        }
         CpuPointRefs {
             dim: points.dim(),
             d4,

@@ -153,12 +153,23 @@ impl FrameScaler {
     /// Fits on `rows` (`len × dim`, row-major). A dimension that does not vary gets scale 0
     /// (it cannot tell frames apart).
     pub fn fit(rows: &[f32], options: &WindowOptions) -> FrameScaler {
+        let dim = options.dim().max(1);
+        Self::fit_rows(|| rows.chunks_exact(dim), options)
+    }
+
+    /// [`FrameScaler::fit`] on the rows `rows()` yields (read twice: the mean, then the
+    /// spread), so a fit on a subset of a table need not copy it.
+    pub fn fit_rows<'r, I: Iterator<Item = &'r [f32]>>(
+        rows: impl Fn() -> I,
+        options: &WindowOptions,
+    ) -> FrameScaler {
         let channels = options.channels();
         let dim = channels.len();
-        let n = rows.len() / dim.max(1);
+        let mut n = 0usize;
         let mut mean = vec![0f64; dim];
         let mut sq = vec![0f64; dim];
-        for row in rows.chunks_exact(dim) {
+        for row in rows() {
+            n += 1;
             for (m, &x) in mean.iter_mut().zip(row) {
                 *m += x as f64;
             }
@@ -166,7 +177,7 @@ impl FrameScaler {
         for m in mean.iter_mut() {
             *m /= n.max(1) as f64;
         }
-        for row in rows.chunks_exact(dim) {
+        for row in rows() {
             for ((s, &x), m) in sq.iter_mut().zip(row).zip(&mean) {
                 *s += (x as f64 - m).powi(2);
             }
@@ -198,6 +209,14 @@ impl FrameScaler {
                 *x = (*x - m) * s;
             }
         }
+    }
+
+    /// One row, scaled (as [`FrameScaler::apply`] scales it).
+    pub fn scaled<'r>(&'r self, row: &'r [f32]) -> impl Iterator<Item = f32> + 'r {
+        row.iter()
+            .zip(&self.mean)
+            .zip(&self.scale)
+            .map(|((x, m), s)| (x - m) * s)
     }
 }
 
@@ -686,11 +705,8 @@ impl<B: Backend> FrameFit<B> {
             .filter(|&r| keeps(frames.segment[r as usize]))
             .collect();
         let dim = frames.dim;
-        let mut rows = Vec::with_capacity(kept.len() * dim);
-        for &r in &kept {
-            rows.extend_from_slice(&frames.features[r as usize * dim..(r as usize + 1) * dim]);
-        }
-        let scaler = FrameScaler::fit(&rows, &options.window);
+        let row = |r: u32| &frames.features[r as usize * dim..(r as usize + 1) * dim];
+        let scaler = FrameScaler::fit_rows(|| kept.iter().map(|&r| row(r)), &options.window);
         let stride = options.stride.max(1);
         let references: Vec<u32> = kept.iter().copied().step_by(stride).collect();
         let mut wanted: Vec<(FrameSet, Vec<u32>)> = vec![(FrameSet::All, references.clone())];
@@ -711,9 +727,8 @@ impl<B: Backend> FrameFit<B> {
         for (set, members) in wanted {
             let mut data = Vec::with_capacity(members.len() * dim);
             for &r in &members {
-                data.extend_from_slice(&frames.features[r as usize * dim..(r as usize + 1) * dim]);
+                data.extend(scaler.scaled(row(r)));
             }
-            scaler.apply(&mut data);
             let groups: Vec<u32> = members.iter().map(|&r| group_of(r as usize)).collect();
             let refs = backend.upload_points(&Points::from_vec(dim, data)?, &groups)?;
             sets.push((set, members, refs));

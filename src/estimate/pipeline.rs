@@ -68,7 +68,7 @@ use crate::motion::fingers::HandLayout;
 use crate::motion::Phase;
 use glam::Quat;
 use serde::Serialize;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::{Arc, Mutex, OnceLock};
 
 /// Which estimation method runs.
@@ -219,9 +219,9 @@ pub struct HandIndex<'a, B: Backend> {
     groups: Mutex<BTreeMap<Group, Arc<ResidentSet<B>>>>,
     /// The four Jörg trajectory sets of every segment of the hand, uploaded when first used.
     joerg_sets: OnceLock<[B::Refs; 4]>,
-    /// All-pairs distances of the Jörg kinds among the hand's segments (`n × n` each, row =
-    /// query), when [`HandIndex::precompute_pairs`] computed them for many fits.
-    joerg_pairs: OnceLock<[Vec<f32>; 4]>,
+    /// All-pairs distances of the Jörg kinds among the hand's segments, when
+    /// [`HandIndex::precompute_pairs`] computed them for many fits.
+    joerg_pairs: OnceLock<JoergPairs>,
     /// Every frame of the hand with its window features, per window shape used.
     frames: Mutex<Vec<Arc<LibraryFrames>>>,
 }
@@ -362,7 +362,8 @@ impl<'a, B: Backend> HandIndex<'a, B> {
     }
 
     /// Computes the all-pairs Jörg distances among every member once, so that the many fits
-    /// of a cross-validation read their samples' matrices instead of warping them again.
+    /// of a cross-validation read their samples' matrices instead of warping them again,
+    /// and a query that is a member's own trajectories reads its row.
     pub fn precompute_pairs(&self) -> Result<(), EstimateError> {
         if self.joerg_pairs.get().is_some() {
             return Ok(());
@@ -372,19 +373,57 @@ impl<'a, B: Backend> HandIndex<'a, B> {
         for (kind, m) in matrices.iter_mut().enumerate() {
             *m = pairwise_matrix(self.backend, &sets[kind], &joerg::kind_dtw(kind))?;
         }
-        let _ = self.joerg_pairs.set(matrices);
+        let mut by_content: HashMap<u64, Vec<usize>> = HashMap::new();
+        for p in 0..self.all.members.len() {
+            by_content
+                .entry(trajectories_key(&sets, p))
+                .or_default()
+                .push(p);
+        }
+        let _ = self.joerg_pairs.set(JoergPairs {
+            matrices,
+            sets,
+            by_content,
+        });
         Ok(())
+    }
+
+    /// The Jörg distances of every query of `queries` to every member (`nq × n` per kind,
+    /// row = query), read from the precomputed pairs when each query's four trajectories
+    /// are bit for bit a member's (a cross-validation's held-out segments): the values a
+    /// warp would give, since the warp of a pair does not depend on which is the query.
+    /// `None` when there are no pairs or some query is not a member.
+    fn precomputed_rows(&self, queries: &[Trajectories; 4]) -> Option<[Vec<f32>; 4]> {
+        let pairs = self.joerg_pairs.get()?;
+        let n = self.all.members.len();
+        let rows: Vec<usize> = (0..queries[0].len())
+            .map(|q| {
+                pairs
+                    .by_content
+                    .get(&trajectories_key(queries, q))?
+                    .iter()
+                    .copied()
+                    .find(|&p| (0..4).all(|k| pairs.sets[k].get(p) == queries[k].get(q)))
+            })
+            .collect::<Option<_>>()?;
+        Some(std::array::from_fn(|k| {
+            let mut m = Vec::with_capacity(rows.len() * n);
+            for &p in &rows {
+                m.extend_from_slice(&pairs.matrices[k][p * n..(p + 1) * n]);
+            }
+            m
+        }))
     }
 
     /// The four Jörg distance matrices among `sample` (positions in the members), row =
     /// query: read from the precomputed matrices when there are some, else warped now.
     fn joerg_matrices(&self, sample: &[usize]) -> Result<[Vec<f32>; 4], EstimateError> {
-        if let Some(full) = self.joerg_pairs.get() {
+        if let Some(pairs) = self.joerg_pairs.get() {
             let n = self.all.members.len();
             return Ok(std::array::from_fn(|k| {
                 let mut m = Vec::with_capacity(sample.len() * sample.len());
                 for &a in sample {
-                    m.extend(sample.iter().map(|&b| full[k][a * n + b]));
+                    m.extend(sample.iter().map(|&b| pairs.matrices[k][a * n + b]));
                 }
                 m
             }));
@@ -397,6 +436,28 @@ impl<'a, B: Backend> HandIndex<'a, B> {
         }
         Ok(matrices)
     }
+}
+
+/// The Jörg kinds' all-pairs distances among a hand's members (`n × n` each, row = query),
+/// with the members' trajectories and an index of them by content.
+struct JoergPairs {
+    matrices: [Vec<f32>; 4],
+    sets: [Trajectories; 4],
+    by_content: HashMap<u64, Vec<usize>>,
+}
+
+/// A hash of trajectory `i`'s values in all four kinds (bit patterns).
+fn trajectories_key(sets: &[Trajectories; 4], i: usize) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    for set in sets {
+        let values = set.get(i);
+        values.len().hash(&mut h);
+        for v in values {
+            v.to_bits().hash(&mut h);
+        }
+    }
+    h.finish()
 }
 
 /// The method fitted on the segments of one hand it may use.
@@ -931,7 +992,6 @@ impl<B: Backend> Search<'_, '_, B> {
         takes: &[TakeInput<'_>],
         take_starts: &[usize],
     ) -> Result<Vec<Vec<Neighbor>>, EstimateError> {
-        let refs = self.index.joerg_sets()?;
         let mut sets = joerg::empty_sets()?;
         for (take, _) in takes {
             for s in &take.segments {
@@ -945,15 +1005,22 @@ impl<B: Backend> Search<'_, '_, B> {
         }
         let members = self.index.members();
         let nr = members.len();
-        let mut per_kind = Vec::with_capacity(4);
-        for (kind, set) in sets.iter().enumerate() {
-            per_kind.push(self.index.backend.dtw(
-                set,
-                &refs[kind],
-                crate::engine::Pairs::Matrix,
-                &joerg::kind_dtw(kind),
-            )?);
-        }
+        let per_kind = match self.index.precomputed_rows(&sets) {
+            Some(rows) => rows,
+            None => {
+                let refs = self.index.joerg_sets()?;
+                let mut per_kind: [Vec<f32>; 4] = Default::default();
+                for (kind, (set, m)) in sets.iter().zip(&mut per_kind).enumerate() {
+                    *m = self.index.backend.dtw(
+                        set,
+                        &refs[kind],
+                        crate::engine::Pairs::Matrix,
+                        &joerg::kind_dtw(kind),
+                    )?;
+                }
+                per_kind
+            }
+        };
         let mut out = Vec::with_capacity(self.queries.len());
         for (t, &start) in take_starts.iter().enumerate() {
             let end = take_starts

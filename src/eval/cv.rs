@@ -14,9 +14,7 @@ use crate::estimate::pipeline::{
     TakeEstimate,
 };
 use crate::estimate::retrieve::{align, blended_fingers, AlignedRetrieval};
-use crate::estimate::stats::{
-    angle_between, finger_error, normalized_or, turning, FeatureRow, FEATURE_NAMES,
-};
+use crate::estimate::stats::{finger_error, normalized_or, turning, FeatureRow, FEATURE_NAMES};
 use crate::estimate::tune::{tune_frames, FrameTuning, TuneOptions};
 use crate::library::{Library, LibraryError, LibraryTake};
 use crate::mocap::hand::HandSide;
@@ -1222,7 +1220,7 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             .space
             .library_set(self.library, members)
             .map_err(EvalError::Engine)?;
-        let bounds = OracleBounds::new(self.library, members, &totals)?;
+        let bounds = OracleBounds::new(self.library, members)?;
         progress(&stage, 0, scored.len());
         let done = AtomicUsize::new(0);
         // Each scored segment's search is independent: in parallel, then tallied in order
@@ -1342,140 +1340,120 @@ const ORACLE_BATCH: usize = 16;
 /// by rounding; this keeps a skipped candidate truly worse.
 const ORACLE_SLACK_DEG: f64 = 1e-3;
 
-/// Lower bounds of the oracle's finger error. The geodesic angle is a metric on
-/// rotations, so for any reference rotation m, angle(a, b) ≥ |angle(a, m) − angle(b, m)|.
-/// A candidate's aligned frames are some of its own frames, so each true frame's error on
-/// a joint is at least the gap between its angle to m and the range of the candidate's
-/// angles to m on that joint. Two references per joint: the rest pose and the hand's mean
-/// pose. Only candidates of the query's own layout are bounded (others are retargeted
-/// first); they get 0 and are always scored.
+/// Lower bounds of the oracle's finger error. Each joint's rotations of a segment, as unit
+/// quaternions on the w ≥ 0 side, lie in a box of R⁴; a candidate's aligned frames are some
+/// of its own frames, so a true rotation's error on that joint is at least the one to the
+/// nearest point of the candidate's box (or of its mirror, since q and −q are one
+/// rotation). The error [`angle_between`](crate::estimate::stats::angle_between) is 4·asin(c/2) ≥ 2c for the chord c = |a − b|,
+/// so twice the distance to the box bounds it. Only candidates of the query's own layout
+/// are bounded (others are retargeted first); they get 0 and are always scored.
 struct OracleBounds {
-    /// Per member: its layout, and per reference and joint the (min, max) angle to it,
-    /// degrees.
-    ranges: Vec<(u32, Vec<(f32, f32)>)>,
-    /// Per layout, the references: rest pose, mean pose (per joint).
-    references: BTreeMap<u32, [Vec<Quat>; 2]>,
+    /// Per member: its layout, and per joint its rotations' box (low, high corners).
+    boxes: Vec<(u32, Vec<[Vec4; 2]>)>,
 }
 
-/// A query's side of the bounds: its layout, per frame, reference and joint its angle,
-/// and per reference and joint the range of those angles.
+/// A query's side of the bounds: its layout, its true rotations (w ≥ 0) and their boxes.
 struct QueryBounds {
     layout: u32,
     joints: usize,
-    angles: Vec<f32>,
-    range: Vec<(f32, f32)>,
+    rotations: Vec<Vec4>,
+    boxes: Vec<[Vec4; 2]>,
 }
 
 impl OracleBounds {
-    fn new(
-        library: &Library,
-        members: &[u32],
-        totals: &BTreeMap<u32, Vec<Vec4>>,
-    ) -> Result<Self, LibraryError> {
-        let references: BTreeMap<u32, [Vec<Quat>; 2]> = totals
-            .iter()
-            .map(|(&l, sum)| {
-                let mean = sum
-                    .iter()
-                    .map(|v| normalized_or(*v, Quat::IDENTITY))
-                    .collect();
-                (l, [vec![Quat::IDENTITY; sum.len()], mean])
-            })
-            .collect();
-        let ranges = members
+    fn new(library: &Library, members: &[u32]) -> Result<Self, LibraryError> {
+        let boxes = members
             .par_iter()
             .map(|&g| {
                 let s = &library.segments[g as usize];
-                let refs = &references[&s.layout];
+                let joints = library.layouts[s.layout as usize].joints.len();
                 let f = library.fingers(g as usize)?;
-                Ok((s.layout, angle_ranges(&angles_to(&f, refs), refs[0].len())))
+                Ok((s.layout, joint_boxes(&canonical(&f), joints)))
             })
             .collect::<Result<Vec<_>, LibraryError>>()?;
-        Ok(OracleBounds { ranges, references })
+        Ok(OracleBounds { boxes })
     }
 
     /// The query side for member `q` with true fingers `truth`.
     fn query(&self, q: usize, truth: &[Quat]) -> Option<QueryBounds> {
-        let layout = *self.ranges.get(q).map(|(l, _)| l)?;
-        let refs = self.references.get(&layout)?;
-        let joints = refs[0].len();
+        let (layout, own) = self.boxes.get(q)?;
+        let joints = own.len();
         if joints == 0 {
             return None;
         }
-        let angles = angles_to(truth, refs);
-        let range = angle_ranges(&angles, joints);
+        let rotations = canonical(truth);
+        let boxes = joint_boxes(&rotations, joints);
         Some(QueryBounds {
-            layout,
+            layout: *layout,
             joints,
-            angles,
-            range,
+            rotations,
+            boxes,
         })
     }
 
-    /// A bound from the ranges alone (every frame of the query lies in its own range).
+    /// A bound from the boxes alone (every frame of the query lies in its own box).
     fn coarse(&self, q: &QueryBounds, i: usize) -> f64 {
-        let (layout, r) = &self.ranges[i];
+        let (layout, boxes) = &self.boxes[i];
         if *layout != q.layout {
             return 0.0;
         }
-        let mut sum = 0.0f64;
-        for j in 0..q.joints {
-            let gap = |k: usize| {
-                let (a, b) = (q.range[k * q.joints + j], r[k * q.joints + j]);
-                (a.0 - b.1).max(b.0 - a.1).max(0.0)
-            };
-            sum += gap(0).max(gap(1)) as f64;
-        }
+        let sum: f64 = q
+            .boxes
+            .iter()
+            .zip(boxes)
+            .map(|(&[ql, qh], &[cl, ch])| {
+                // Box to box, and the mirrored query box [−qh, −ql] to the candidate's.
+                let gap = |l: Vec4, h: Vec4| (cl - h).max(l - ch).max(Vec4::ZERO).length();
+                chord_bound_deg(gap(ql, qh).min(gap(-qh, -ql)))
+            })
+            .sum();
         sum / q.joints as f64
     }
 
     /// The per-frame bound (the mean over frames and joints, as the error is).
     fn fine(&self, q: &QueryBounds, i: usize) -> f64 {
-        let (layout, r) = &self.ranges[i];
+        let (layout, boxes) = &self.boxes[i];
         if *layout != q.layout {
             return 0.0;
         }
-        let j = q.joints;
         let mut sum = 0.0f64;
-        for frame in q.angles.chunks(2 * j) {
-            for x in 0..j {
-                let gap = |k: usize| {
-                    let (lo, hi) = r[k * j + x];
-                    let a = frame[k * j + x];
-                    (lo - a).max(a - hi).max(0.0)
-                };
-                sum += gap(0).max(gap(1)) as f64;
+        for frame in q.rotations.chunks(q.joints) {
+            for (&a, &[lo, hi]) in frame.iter().zip(boxes) {
+                let gap = |a: Vec4| (lo - a).max(a - hi).max(Vec4::ZERO).length_squared();
+                sum += chord_bound_deg(gap(a).min(gap(-a)).sqrt());
             }
         }
-        sum / (q.angles.len() / 2).max(1) as f64
+        sum / q.rotations.len().max(1) as f64
     }
 }
 
-/// Per frame, per reference, per joint: the angle (degrees) of `rotations` (`frames ×
-/// joints`) to the references.
-fn angles_to(rotations: &[Quat], refs: &[Vec<Quat>; 2]) -> Vec<f32> {
-    let j = refs[0].len().max(1);
-    let mut out = Vec::with_capacity(rotations.len() * 2);
-    for frame in rotations.chunks(j) {
-        for r in refs {
-            out.extend(
-                frame
-                    .iter()
-                    .zip(r)
-                    .map(|(q, m)| angle_between(*q, *m).to_degrees()),
-            );
-        }
-    }
-    out
+/// The error bound (degrees) a chord `c` between unit quaternions gives: 2c radians.
+fn chord_bound_deg(c: f32) -> f64 {
+    (2.0 * c).to_degrees() as f64
 }
 
-/// Per reference and joint, the (min, max) over frames of [`angles_to`]'s angles.
-fn angle_ranges(angles: &[f32], joints: usize) -> Vec<(f32, f32)> {
-    let mut out = vec![(f32::INFINITY, f32::NEG_INFINITY); 2 * joints];
-    for frame in angles.chunks(2 * joints.max(1)) {
-        for (r, &a) in out.iter_mut().zip(frame) {
-            r.0 = r.0.min(a);
-            r.1 = r.1.max(a);
+/// Rotations as 4-vectors on the w ≥ 0 side.
+fn canonical(rotations: &[Quat]) -> Vec<Vec4> {
+    rotations
+        .iter()
+        .map(|q| {
+            let v = Vec4::from(*q);
+            if v.w < 0.0 {
+                -v
+            } else {
+                v
+            }
+        })
+        .collect()
+}
+
+/// Per joint, the box (low, high corners) of `frames × joints` 4-vectors.
+fn joint_boxes(rotations: &[Vec4], joints: usize) -> Vec<[Vec4; 2]> {
+    let mut out = vec![[Vec4::splat(f32::INFINITY), Vec4::splat(f32::NEG_INFINITY)]; joints];
+    for frame in rotations.chunks(joints.max(1)) {
+        for ([lo, hi], &v) in out.iter_mut().zip(frame) {
+            *lo = lo.min(v);
+            *hi = hi.max(v);
         }
     }
     out
