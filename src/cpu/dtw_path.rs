@@ -32,21 +32,24 @@ fn accumulate(
     let mut acc = vec![inf; n * m];
     let w = opts.effective_band(n, m).unwrap_or(usize::MAX);
     for i in 0..n {
-        for j in 0..m {
-            if i.abs_diff(j) > w {
-                continue;
-            }
-            let c = cost(&q[i * dim..(i + 1) * dim], &r[j * dim..(j + 1) * dim]);
-            let left = if j > 0 { acc[i * m + j - 1] } else { inf };
-            let up = if i > 0 { acc[(i - 1) * m + j] } else { inf };
-            let diag = if i > 0 && j > 0 {
-                acc[(i - 1) * m + j - 1]
-            } else if i == 0 && j == 0 {
-                0.0
-            } else {
-                inf
+        let qi = &q[i * dim..(i + 1) * dim];
+        let (done, row) = acc.split_at_mut(i * m);
+        let prev = i.checked_sub(1).map(|p| &done[p * m..]);
+        // The band's cells of row i; the cell left of the first is outside it (+∞).
+        let mut left = inf;
+        for (j, out) in row
+            .iter_mut()
+            .enumerate()
+            .take(i.saturating_add(w).saturating_add(1).min(m))
+            .skip(i.saturating_sub(w))
+        {
+            let c = cost(qi, &r[j * dim..(j + 1) * dim]);
+            let (up, diag) = match prev {
+                Some(p) => (p[j], if j > 0 { p[j - 1] } else { inf }),
+                None => (inf, if j == 0 { 0.0 } else { inf }),
             };
-            acc[i * m + j] = c + left.min(up).min(diag);
+            left = c + left.min(up.min(diag));
+            *out = left;
         }
     }
     acc

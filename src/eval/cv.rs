@@ -1352,13 +1352,17 @@ struct OracleBounds {
     boxes: Vec<(u32, Vec<[Vec4; 2]>)>,
 }
 
-/// A query's side of the bounds: its layout, its true rotations (w ≥ 0) and their boxes.
+/// A query's side of the bounds: its layout, its true rotations (w ≥ 0), and the boxes of
+/// each run of [`ORACLE_CHUNK`] frames with the run's length.
 struct QueryBounds {
     layout: u32,
     joints: usize,
     rotations: Vec<Vec4>,
-    boxes: Vec<[Vec4; 2]>,
+    chunks: Vec<(usize, Vec<[Vec4; 2]>)>,
 }
+
+/// Frames per box of a query's coarse bound: shorter runs bound tighter, and cost more.
+const ORACLE_CHUNK: usize = 4;
 
 impl OracleBounds {
     fn new(library: &Library, members: &[u32]) -> Result<Self, LibraryError> {
@@ -1382,32 +1386,38 @@ impl OracleBounds {
             return None;
         }
         let rotations = canonical(truth);
-        let boxes = joint_boxes(&rotations, joints);
+        let chunks = rotations
+            .chunks(ORACLE_CHUNK * joints)
+            .map(|run| (run.len() / joints, joint_boxes(run, joints)))
+            .collect();
         Some(QueryBounds {
             layout: *layout,
             joints,
             rotations,
-            boxes,
+            chunks,
         })
     }
 
-    /// A bound from the boxes alone (every frame of the query lies in its own box).
+    /// A bound from the boxes alone (every frame of the query lies in its run's box).
     fn coarse(&self, q: &QueryBounds, i: usize) -> f64 {
         let (layout, boxes) = &self.boxes[i];
         if *layout != q.layout {
             return 0.0;
         }
-        let sum: f64 = q
-            .boxes
-            .iter()
-            .zip(boxes)
-            .map(|(&[ql, qh], &[cl, ch])| {
-                // Box to box, and the mirrored query box [−qh, −ql] to the candidate's.
-                let gap = |l: Vec4, h: Vec4| (cl - h).max(l - ch).max(Vec4::ZERO).length();
-                chord_bound_deg(gap(ql, qh).min(gap(-qh, -ql)))
-            })
-            .sum();
-        sum / q.joints as f64
+        let mut sum = 0.0f64;
+        for (frames, run) in &q.chunks {
+            let run_sum: f64 = run
+                .iter()
+                .zip(boxes)
+                .map(|(&[ql, qh], &[cl, ch])| {
+                    // Box to box, and the mirrored query box [−qh, −ql] to the candidate's.
+                    let gap = |l: Vec4, h: Vec4| (cl - h).max(l - ch).max(Vec4::ZERO).length();
+                    chord_bound_deg(gap(ql, qh).min(gap(-qh, -ql)))
+                })
+                .sum();
+            sum += *frames as f64 * run_sum;
+        }
+        sum / q.rotations.len().max(1) as f64
     }
 
     /// The per-frame bound (the mean over frames and joints, as the error is).
@@ -1420,7 +1430,13 @@ impl OracleBounds {
         for frame in q.rotations.chunks(q.joints) {
             for (&a, &[lo, hi]) in frame.iter().zip(boxes) {
                 let gap = |a: Vec4| (lo - a).max(a - hi).max(Vec4::ZERO).length_squared();
-                sum += chord_bound_deg(gap(a).min(gap(-a)).sqrt());
+                // The mirror −a (w ≤ 0) is at least lo.w + a.w from the box in w alone,
+                // which is usually far more than `a` is: then it need not be measured.
+                let mut d = gap(a);
+                if d > (lo.w + a.w).max(0.0).powi(2) {
+                    d = d.min(gap(-a));
+                }
+                sum += chord_bound_deg(d.sqrt());
             }
         }
         sum / q.rotations.len().max(1) as f64
