@@ -130,6 +130,17 @@ pub struct TypeModel {
 impl TypeModel {
     /// Fits on `(row, type)` pairs of active segments; types are `0..n_types`.
     pub fn fit(rows: &[FeatureRow], labels: &[u32], n_types: usize, k: usize) -> TypeModel {
+        let (centroids, angles) = Self::fit_types(rows, labels, n_types);
+        let angles: Vec<&[f32]> = angles.iter().map(Vec::as_slice).collect();
+        Self::assemble(rows, labels, k, centroids, &angles)
+    }
+
+    /// Each type's centroid and its rows' angles to its mean orientation (in row order).
+    fn fit_types(
+        rows: &[FeatureRow],
+        labels: &[u32],
+        n_types: usize,
+    ) -> (Vec<Option<Centroid>>, Vec<Vec<f32>>) {
         // Group once, so each type's statistics touch only its own rows.
         let mut members: Vec<Vec<&FeatureRow>> = vec![Vec::new(); n_types];
         for (r, &l) in rows.iter().zip(labels) {
@@ -137,13 +148,53 @@ impl TypeModel {
                 m.push(r);
             }
         }
-        let (centroids, angles): (Vec<Option<Centroid>>, Vec<Vec<f32>>) = members
+        members
             .iter()
             .map(|m| match Centroid::fit_with_angles(m.iter().copied()) {
                 Some((c, a)) => (Some(c), a),
                 None => (None, Vec::new()),
             })
-            .unzip();
+            .unzip()
+    }
+
+    /// The fit on `rows` without row `i`, given the types `fit_types` fitted on all of
+    /// `rows`: only row `i`'s type is fitted again (the others have the same rows in the
+    /// same order), so a leave-one-out pass measures one type's angles per held-out row
+    /// instead of every type's. The same model as [`TypeModel::fit`] on the remaining rows.
+    fn fit_without(
+        rows: &[FeatureRow],
+        labels: &[u32],
+        k: usize,
+        (centroids, angles): &(Vec<Option<Centroid>>, Vec<Vec<f32>>),
+        i: usize,
+    ) -> TypeModel {
+        let (r, l) = (without(rows, i), without(labels, i));
+        let mut centroids = centroids.clone();
+        let mut angles: Vec<&[f32]> = angles.iter().map(Vec::as_slice).collect();
+        let refitted;
+        let own = labels[i] as usize;
+        if own < centroids.len() {
+            let members = r.iter().zip(&l).filter(|(_, &x)| x as usize == own);
+            (centroids[own], refitted) =
+                match Centroid::fit_with_angles(members.map(|(row, _)| row)) {
+                    Some((c, a)) => (Some(c), a),
+                    None => (None, Vec::new()),
+                };
+            angles[own] = &refitted;
+        }
+        Self::assemble(&r, &l, k, centroids, &angles)
+    }
+
+    /// The model from its types' centroids and angles: the pooled spreads and the global
+    /// statistics over `rows`.
+    fn assemble(
+        rows: &[FeatureRow],
+        labels: &[u32],
+        k: usize,
+        centroids: Vec<Option<Centroid>>,
+        angles: &[&[f32]],
+    ) -> TypeModel {
+        let n_types = centroids.len();
         // Pooled within-type variance: Σ_T Σ_{i∈T} (f_i − μ_T)² / N, the orientation's
         // from the angles the centroids measured (each type's rows in row order).
         let mut sq = [0.0f64; 6];
@@ -310,9 +361,9 @@ pub fn leave_one_out_accuracies(
         return vec![(0.0, 0.0); scorers.len()];
     }
     let mut correct = vec![(0usize, 0usize); scorers.len()];
+    let types = TypeModel::fit_types(rows, labels, n_types);
     for &i in held {
-        let (r, l) = (without(rows, i), without(labels, i));
-        let model = TypeModel::fit(&r, &l, n_types, k);
+        let model = TypeModel::fit_without(rows, labels, k, &types, i);
         for (&scorer, (in_top, exact)) in scorers.iter().zip(&mut correct) {
             let ranked = ranking(&model.scores(&rows[i], scorer));
             *in_top += usize::from(ranked.iter().take(top.max(1)).any(|&t| t == labels[i]));
@@ -422,6 +473,36 @@ mod tests {
             leave_one_out_accuracies(&rows, &labels, 2, 3, &[Scorer::Pooled], 1, None),
             vec![(1.0, 1.0)]
         );
+    }
+
+    #[test]
+    fn a_leave_one_out_fit_is_the_fit_on_the_remaining_rows() {
+        // Seeded random rows of 4 types (one of them a single row, one empty), random
+        // orientations: refitting only the held-out row's type must give the very model
+        // a whole fit on the other rows gives, to the bit.
+        let mut rng = crate::rng::Rng::new(11);
+        let mut rows = Vec::new();
+        let mut labels = Vec::new();
+        for i in 0..40 {
+            let q = Quat::from_xyzw(
+                rng.range_f32(-1.0, 1.0),
+                rng.range_f32(-1.0, 1.0),
+                rng.range_f32(-1.0, 1.0),
+                rng.range_f32(0.2, 1.0),
+            )
+            .normalize();
+            rows.push(FeatureRow {
+                scalars: std::array::from_fn(|_| rng.range_f32(-5.0, 5.0)),
+                orientation: q,
+            });
+            labels.push(if i == 7 { 3 } else { rng.below(3) as u32 });
+        }
+        let types = TypeModel::fit_types(&rows, &labels, 5);
+        for i in 0..rows.len() {
+            let shared = TypeModel::fit_without(&rows, &labels, 3, &types, i);
+            let whole = TypeModel::fit(&without(&rows, i), &without(&labels, i), 5, 3);
+            assert_eq!(format!("{shared:?}"), format!("{whole:?}"), "row {i}");
+        }
     }
 
     #[test]
