@@ -153,41 +153,36 @@ impl FrameScaler {
     /// Fits on `rows` (`len × dim`, row-major). A dimension that does not vary gets scale 0
     /// (it cannot tell frames apart).
     pub fn fit(rows: &[f32], options: &WindowOptions) -> FrameScaler {
-        let dim = options.dim().max(1);
-        Self::fit_rows(|| rows.chunks_exact(dim), options)
+        let dim = options.dim();
+        let mut sums = FeatureSums::new(rows.get(..dim).unwrap_or(&vec![0.0; dim]));
+        for row in rows.chunks_exact(dim.max(1)) {
+            sums.add_row(row);
+        }
+        Self::from_sums(&sums, options)
     }
 
-    /// [`FrameScaler::fit`] on the rows `rows()` yields (read twice: the mean, then the
-    /// spread), so a fit on a subset of a table need not copy it.
-    pub fn fit_rows<'r, I: Iterator<Item = &'r [f32]>>(
-        rows: impl Fn() -> I,
-        options: &WindowOptions,
-    ) -> FrameScaler {
+    /// The fit on the rows `sums` sums (the variance as E[d²] − E[d]² of the shifted
+    /// values d, in f64).
+    pub fn from_sums(sums: &FeatureSums, options: &WindowOptions) -> FrameScaler {
         let channels = options.channels();
-        let dim = channels.len();
-        let mut n = 0usize;
-        let mut mean = vec![0f64; dim];
-        let mut sq = vec![0f64; dim];
-        for row in rows() {
-            n += 1;
-            for (m, &x) in mean.iter_mut().zip(row) {
-                *m += x as f64;
-            }
-        }
-        for m in mean.iter_mut() {
-            *m /= n.max(1) as f64;
-        }
-        for row in rows() {
-            for ((s, &x), m) in sq.iter_mut().zip(row).zip(&mean) {
-                *s += (x as f64 - m).powi(2);
-            }
-        }
+        let n = sums.rows.max(1) as f64;
+        let shifted_mean: Vec<f64> = sums.sum.iter().map(|s| s / n).collect();
+        let sq: Vec<f64> = sums
+            .squares
+            .iter()
+            .zip(&shifted_mean)
+            .map(|(s, m)| (s - n * m * m).max(0.0))
+            .collect();
+        let mean = shifted_mean
+            .iter()
+            .zip(&sums.shift)
+            .map(|(m, &k)| k as f64 + m);
         let count = |c: FrameChannel| channels.iter().filter(|&&x| x == c).count() as f32;
         let scale = channels
             .iter()
             .zip(&sq)
             .map(|(&c, &s)| {
-                let std = (s / n.max(1) as f64).sqrt() as f32;
+                let std = (s / n).sqrt() as f32;
                 if std > 1e-6 {
                     (options.weight(c) / count(c)).sqrt() / std
                 } else {
@@ -196,7 +191,7 @@ impl FrameScaler {
             })
             .collect();
         FrameScaler {
-            mean: mean.into_iter().map(|m| m as f32).collect(),
+            mean: mean.map(|m| m as f32).collect(),
             scale,
         }
     }
@@ -217,6 +212,56 @@ impl FrameScaler {
             .zip(&self.mean)
             .zip(&self.scale)
             .map(|((x, m), s)| (x - m) * s)
+    }
+}
+
+/// Per-dimension sums of feature rows less a fixed shift (f64): what a [`FrameScaler`] is
+/// fitted from, kept per segment by [`LibraryFrames`] so a fit on some of its segments
+/// adds a few sums instead of reading every row. The shift (one row of the table) keeps a
+/// constant dimension's spread exactly 0 and a near-constant one's free of cancellation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FeatureSums {
+    pub rows: usize,
+    pub shift: Vec<f32>,
+    pub sum: Vec<f64>,
+    pub squares: Vec<f64>,
+}
+
+impl FeatureSums {
+    pub fn new(shift: &[f32]) -> Self {
+        FeatureSums {
+            rows: 0,
+            shift: shift.to_vec(),
+            sum: vec![0.0; shift.len()],
+            squares: vec![0.0; shift.len()],
+        }
+    }
+
+    pub fn add_row(&mut self, row: &[f32]) {
+        self.rows += 1;
+        for (((s, q), &x), &k) in self
+            .sum
+            .iter_mut()
+            .zip(&mut self.squares)
+            .zip(row)
+            .zip(&self.shift)
+        {
+            let d = x as f64 - k as f64;
+            *s += d;
+            *q += d * d;
+        }
+    }
+
+    /// Adds sums taken with the same shift.
+    pub fn add(&mut self, other: &FeatureSums) {
+        debug_assert_eq!(self.shift, other.shift);
+        self.rows += other.rows;
+        for (s, o) in self.sum.iter_mut().zip(&other.sum) {
+            *s += o;
+        }
+        for (q, o) in self.squares.iter_mut().zip(&other.squares) {
+            *q += o;
+        }
     }
 }
 
@@ -363,6 +408,52 @@ mod tests {
                 .sum::<f64>()
                 / 2000.0;
             assert!((got - want).abs() < 1e-3 * want.max(1.0), "{c:?}: {got}");
+        }
+    }
+
+    #[test]
+    fn sums_of_parts_fit_the_scaler_of_the_whole_and_a_constant_stays_unscaled() {
+        let options = WindowOptions {
+            half_width_s: 0.0,
+            samples_per_side: 0,
+            ..WindowOptions::default()
+        };
+        let dim = options.dim();
+        let mut rng = crate::rng::Rng::new(9);
+        // Dimension 0 is a constant no float sums exactly (0.7), dimension 1 a small spread
+        // about a large mean (where E[x²] − E[x]² would cancel without the shift).
+        let rows: Vec<f32> = (0..3000)
+            .flat_map(|_| {
+                let mut r: Vec<f32> = (0..dim).map(|_| rng.normal() as f32 * 2.0 - 1.0).collect();
+                r[0] = 0.7;
+                r[1] = 1000.0 + rng.normal() as f32 * 0.01;
+                r
+            })
+            .collect();
+        let whole = FrameScaler::fit(&rows, &options);
+        let mut parts = FeatureSums::new(&rows[..dim]);
+        for part in rows.chunks(dim * 250) {
+            let mut sums = FeatureSums::new(&rows[..dim]);
+            for row in part.chunks_exact(dim) {
+                sums.add_row(row);
+            }
+            parts.add(&sums);
+        }
+        let pieced = FrameScaler::from_sums(&parts, &options);
+        assert_eq!(whole.scale[0], 0.0);
+        assert_eq!(pieced.scale[0], 0.0);
+        // The small spread measured right: scale = sqrt(w / dims) / σ with σ ≈ 0.01.
+        let expected = (options.position_weight / 3.0).sqrt() / 0.01;
+        assert!(
+            (whole.scale[1] / expected - 1.0).abs() < 0.05,
+            "{}",
+            whole.scale[1]
+        );
+        for (a, b) in whole.scale.iter().zip(&pieced.scale) {
+            assert!((a - b).abs() <= 1e-5 * a.abs(), "{a} vs {b}");
+        }
+        for (a, b) in whole.mean.iter().zip(&pieced.mean) {
+            assert!((a - b).abs() <= 1e-6 * a.abs().max(1.0), "{a} vs {b}");
         }
     }
 
@@ -548,6 +639,10 @@ pub struct LibraryFrames {
     /// Per source take, where its rows are (a take's rows are consecutive and in frame
     /// order).
     pub takes: std::collections::BTreeMap<u32, FramesTake>,
+    /// Per segment (in row order, its rows consecutive): the segment and its rows' sums,
+    /// all less `sum_shift` (the first row; zeros while there is none).
+    pub segment_sums: Vec<(u32, FeatureSums)>,
+    pub sum_shift: Vec<f32>,
 }
 
 /// Where a source take's frames sit among the rows of [`LibraryFrames`].
@@ -597,6 +692,8 @@ impl LibraryFrames {
             layout,
             fingers: Vec::new(),
             takes: Default::default(),
+            segment_sums: Vec::new(),
+            sum_shift: vec![0.0; window.dim()],
         };
         let mut sources: Vec<u32> = members
             .iter()
@@ -638,15 +735,21 @@ impl LibraryFrames {
                 };
                 let joints = out.layout.joints.len();
                 let end = if i == last { s.end } else { s.end - 1 };
+                if out.features.is_empty() {
+                    out.sum_shift = features[s.start * out.dim..(s.start + 1) * out.dim].to_vec();
+                }
+                let mut sums = FeatureSums::new(&out.sum_shift);
                 for t in s.start..=end {
-                    out.features
-                        .extend_from_slice(&features[t * out.dim..(t + 1) * out.dim]);
+                    let row = &features[t * out.dim..(t + 1) * out.dim];
+                    sums.add_row(row);
+                    out.features.extend_from_slice(row);
                     out.segment.push(g);
                     out.source.push(source);
                     let f = t - s.start;
                     out.fingers
                         .extend_from_slice(&fingers[f * joints..(f + 1) * joints]);
                 }
+                out.segment_sums.push((g, sums));
             }
         }
         Ok(out)
@@ -706,7 +809,11 @@ impl<B: Backend> FrameFit<B> {
             .collect();
         let dim = frames.dim;
         let row = |r: u32| &frames.features[r as usize * dim..(r as usize + 1) * dim];
-        let scaler = FrameScaler::fit_rows(|| kept.iter().map(|&r| row(r)), &options.window);
+        let mut sums = FeatureSums::new(&frames.sum_shift);
+        for (_, s) in frames.segment_sums.iter().filter(|(g, _)| keeps(*g)) {
+            sums.add(s);
+        }
+        let scaler = FrameScaler::from_sums(&sums, &options.window);
         let stride = options.stride.max(1);
         let references: Vec<u32> = kept.iter().copied().step_by(stride).collect();
         let mut wanted: Vec<(FrameSet, Vec<u32>)> = vec![(FrameSet::All, references.clone())];
