@@ -161,7 +161,7 @@ impl FrameScaler {
         Self::from_sums(&sums, options)
     }
 
-    /// The fit on the rows `sums` sums (the variance as E[d²] − E[d]² of the shifted
+    /// The fit on the rows `sums` sums (the variance as `E(d²) − E(d)²` of the shifted
     /// values d, in f64).
     pub fn from_sums(sums: &FeatureSums, options: &WindowOptions) -> FrameScaler {
         let channels = options.channels();
