@@ -565,9 +565,15 @@ pub fn cross_validate_with_progress<B: Backend>(
             side,
             options.estimate.position_weight,
         )?);
-        // Every fold of joerg2012 fits its weights on a sample of its library: warp all
-        // pairs once and let the folds read their samples.
-        index.precompute_pairs()?;
+        // Every fold of joerg2012 fits its weights on a sample of its library and warps its
+        // held-out segments against every segment: warp all pairs once and let the folds
+        // read them (when a joerg2012 row runs at all).
+        if variants
+            .iter()
+            .any(|v| v.options.method == Method::Joerg2012)
+        {
+            index.precompute_pairs()?;
+        }
         progress(&format!("{side} hand: DTW of every pair"), 1, 1);
         lap(&mut report, "DTW of every pair");
         let side_eval = SideEval::new(&index, options);
