@@ -768,6 +768,10 @@ impl Points {
 /// Fails on the first non-finite value, naming its point (`first` is the index of the
 /// first row given) and position.
 fn check_finite_rows(what: &'static str, values: &[f32], dim: usize, first: usize) -> Result<()> {
+    // The common case in one branch-free pass; the first bad value is looked for only then.
+    if values.iter().fold(true, |ok, v| ok & v.is_finite()) {
+        return Ok(());
+    }
     match values.iter().position(|v| !v.is_finite()) {
         Some(at) => Err(invalid(
             what,

@@ -55,18 +55,19 @@ impl CpuPointRefs {
             let first = b * LANES;
             let lanes = LANES.min(len - first);
             for (lane, i) in (first..first + lanes).enumerate() {
-                for (x, &v) in points.row(i).iter().enumerate() {
-                    block[x][lane] = v;
+                for (column, &v) in block.iter_mut().zip(points.row(i)) {
+                    column[lane] = v;
                 }
             }
             let at = (b / LANES) * rows_per_block;
             for (x, values) in block.iter().enumerate() {
-                // min/max skip a NaN value, so a box stays a box.
-                let (lo, hi) = values[..lanes]
-                    .iter()
-                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
-                        (lo.min(v), hi.max(v))
-                    });
+                // Points are finite (checked when they were made), so plain comparisons
+                // make the box, and they vectorise where f32::min's NaN rule does not.
+                let (mut lo, mut hi) = (values[0], values[0]);
+                for &v in &values[1..lanes] {
+                    lo = if v < lo { v } else { lo };
+                    hi = if v > hi { v } else { hi };
+                }
                 low[at + x][b % LANES] = lo;
                 high[at + x][b % LANES] = hi;
             }

@@ -206,12 +206,11 @@ impl FrameScaler {
         }
     }
 
-    /// One row, scaled (as [`FrameScaler::apply`] scales it).
-    pub fn scaled<'r>(&'r self, row: &'r [f32]) -> impl Iterator<Item = f32> + 'r {
-        row.iter()
-            .zip(&self.mean)
-            .zip(&self.scale)
-            .map(|((x, m), s)| (x - m) * s)
+    /// One row scaled into `out` (as [`FrameScaler::apply`] scales it).
+    pub fn scale_into(&self, row: &[f32], out: &mut [f32]) {
+        for (((o, x), m), s) in out.iter_mut().zip(row).zip(&self.mean).zip(&self.scale) {
+            *o = (x - m) * s;
+        }
     }
 }
 
@@ -804,8 +803,20 @@ impl<B: Backend> FrameFit<B> {
         keeps: impl Fn(u32) -> bool,
         group_of: impl Fn(usize) -> u32,
     ) -> Result<Self, EngineError> {
+        // A segment's rows are consecutive: ask `keeps` once per segment, not per row.
+        let mut last: Option<(u32, bool)> = None;
         let kept: Vec<u32> = (0..frames.rows() as u32)
-            .filter(|&r| keeps(frames.segment[r as usize]))
+            .filter(|&r| {
+                let g = frames.segment[r as usize];
+                match last {
+                    Some((s, k)) if s == g => k,
+                    _ => {
+                        let k = keeps(g);
+                        last = Some((g, k));
+                        k
+                    }
+                }
+            })
             .collect();
         let dim = frames.dim;
         let row = |r: u32| &frames.features[r as usize * dim..(r as usize + 1) * dim];
@@ -832,9 +843,9 @@ impl<B: Backend> FrameFit<B> {
         }
         let mut sets = Vec::with_capacity(wanted.len());
         for (set, members) in wanted {
-            let mut data = Vec::with_capacity(members.len() * dim);
-            for &r in &members {
-                data.extend(scaler.scaled(row(r)));
+            let mut data = vec![0.0; members.len() * dim];
+            for (out, &r) in data.chunks_exact_mut(dim).zip(&members) {
+                scaler.scale_into(row(r), out);
             }
             let groups: Vec<u32> = members.iter().map(|&r| group_of(r as usize)).collect();
             let refs = backend.upload_points(&Points::from_vec(dim, data)?, &groups)?;

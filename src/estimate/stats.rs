@@ -102,6 +102,38 @@ pub fn finger_error(predicted: &[Quat], truth: &[Quat]) -> (f64, usize) {
     (sum, n)
 }
 
+/// [`finger_error`]'s mean (the same sum in the same order), or `None` where the mean
+/// exceeds `limit`: a search for the smallest error stops measuring a candidate that
+/// cannot win. The arctangents are the cost, so a bound without them comes first: the
+/// angle 4·atan2(c, |a + b|) of a sign-aligned chord c = |a − b| is at least 2c (within
+/// 0.3 % of it up to 30°), so most losers are told apart by their chords alone.
+pub fn mean_finger_error_below(predicted: &[Quat], truth: &[Quat], limit: f64) -> Option<f64> {
+    let n = predicted.len().min(truth.len()).max(1) as f64;
+    let chords: f64 = predicted
+        .iter()
+        .zip(truth)
+        .map(|(a, b)| {
+            let b = if a.dot(*b) < 0.0 { -*b } else { *b };
+            (2.0 * (*a - b).length()).to_degrees() as f64
+        })
+        .sum();
+    // Each term is rounded (a few ulps in f32) and the quaternions are unit only to about
+    // 1e-6: the margin keeps the bound below the computed angles.
+    if chords / n > limit * (1.0 + 1e-4) {
+        return None;
+    }
+    let mut sum = 0.0f64;
+    for (i, (a, b)) in predicted.iter().zip(truth).enumerate() {
+        sum += angle_between(*a, *b).to_degrees() as f64;
+        // The terms are never negative: once the running mean passes the limit, the whole
+        // one does. Checked every 16 terms (a division per term would cost more).
+        if i % 16 == 15 && sum / n > limit {
+            return None;
+        }
+    }
+    (sum / n <= limit).then_some(sum / n)
+}
+
 /// The summed frame-to-frame turn (radians) of every joint of `frames × joints` rotations.
 pub fn turning(rotations: &[Quat], joints: usize) -> f64 {
     if joints == 0 {
@@ -150,6 +182,46 @@ mod tests {
         let m = mean_quat(qs.iter().copied()).unwrap();
         assert!(angle_between(m, Quat::from_rotation_z(FRAC_PI_2)) < 1e-4);
         assert!(mean_quat(std::iter::empty()).is_none());
+    }
+
+    #[test]
+    fn the_bounded_error_is_the_mean_error_or_none_above_the_limit() {
+        let mut rng = crate::rng::Rng::new(7);
+        let quat = |rng: &mut crate::rng::Rng| {
+            Quat::from_rotation_x(rng.next_f32() * 3.0)
+                * Quat::from_rotation_z(rng.next_f32() * 3.0)
+        };
+        for len in [0usize, 1, 15, 16, 17, 40, 100] {
+            let a: Vec<Quat> = (0..len).map(|_| quat(&mut rng)).collect();
+            let b: Vec<Quat> = (0..len).map(|_| quat(&mut rng)).collect();
+            let (sum, n) = finger_error(&a, &b);
+            let mean = sum / n.max(1) as f64;
+            assert_eq!(mean_finger_error_below(&a, &b, f64::INFINITY), Some(mean));
+            assert_eq!(
+                mean_finger_error_below(&a, &b, mean),
+                Some(mean),
+                "at the limit"
+            );
+            if len > 0 {
+                assert_eq!(mean_finger_error_below(&a, &b, mean * 0.999), None);
+                assert_eq!(mean_finger_error_below(&a, &b, 0.0), None);
+            }
+            // Near neighbours (a few degrees apart, where the chord bound is tightest):
+            // never rejected at their own mean, always just below it.
+            let near: Vec<Quat> = a
+                .iter()
+                .map(|q| *q * Quat::from_rotation_y(0.01 + 0.05 * rng.next_f32()))
+                .collect();
+            let (sum, n) = finger_error(&a, &near);
+            let mean = sum / n.max(1) as f64;
+            assert_eq!(mean_finger_error_below(&a, &near, mean), Some(mean));
+            if len > 0 {
+                assert_eq!(
+                    mean_finger_error_below(&a, &near, mean * (1.0 - 1e-9)),
+                    None
+                );
+            }
+        }
     }
 
     #[test]

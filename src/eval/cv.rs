@@ -14,7 +14,9 @@ use crate::estimate::pipeline::{
     TakeEstimate,
 };
 use crate::estimate::retrieve::{align, blended_fingers, AlignedRetrieval};
-use crate::estimate::stats::{finger_error, normalized_or, turning, FeatureRow, FEATURE_NAMES};
+use crate::estimate::stats::{
+    finger_error, mean_finger_error_below, normalized_or, turning, FeatureRow, FEATURE_NAMES,
+};
 use crate::estimate::tune::{tune_frames, FrameTuning, TuneOptions};
 use crate::library::{Library, LibraryError, LibraryTake};
 use crate::mocap::hand::HandSide;
@@ -1323,8 +1325,11 @@ impl<'i, 'a, B: Backend> SideEval<'i, 'a, B> {
             for (a, &i) in aligned.into_iter().flatten().zip(&batch) {
                 let single = AlignedRetrieval { weight: 1.0, ..a };
                 let p = blended_fingers(self.library, std::slice::from_ref(&single), layout)?;
-                let e = finger_error(&p, &truth);
-                let e = e.0 / e.1.max(1) as f64;
+                // Measured only as far as it can still beat (or tie) the best.
+                let limit = best.as_ref().map_or(f64::INFINITY, |b| b.0);
+                let Some(e) = mean_finger_error_below(&p, &truth, limit) else {
+                    continue;
+                };
                 if best
                     .as_ref()
                     .is_none_or(|b| e < b.0 || (e == b.0 && i < b.1))
