@@ -165,30 +165,20 @@ pub fn fit_weights(matrices: &[Vec<f32>; 4], class: &[u32], transition_scale: f3
         std::array::from_fn(|k| matrices[k].iter().map(|d| d / scales[k]).collect());
     let mut best = ([0.25f32; 4], -1.0f32);
     let mut cost = vec![0.0f32; n];
+    let mut tried: Vec<[u32; 4]> = Vec::new();
     for w in grid {
         let total: f32 = w.iter().sum();
         let w = w.map(|x| x / total);
+        // A multiple of an earlier weighting normalises to the same bits, so it scores the
+        // same and cannot beat it (only a strictly better score replaces the best).
+        let bits = w.map(f32::to_bits);
+        if tried.contains(&bits) {
+            continue;
+        }
+        tried.push(bits);
         let correct = (0..n)
             .filter(|&q| {
-                // Every cost of the row first (plain arithmetic LLVM vectorises), then the
-                // nearest other segment: the first of equals, as a running `<` keeps.
-                let row = |k: usize| &scaled[k][q * n..(q + 1) * n];
-                let (s0, s1, s2, s3) = (row(0), row(1), row(2), row(3));
-                for (r, c) in cost.iter_mut().enumerate() {
-                    *c = w[0] * s0[r] + w[1] * s1[r] + w[2] * s2[r] + w[3] * s3[r];
-                }
-                let first = usize::from(q == 0);
-                if first >= n {
-                    return false;
-                }
-                let low = cost[..q]
-                    .iter()
-                    .chain(&cost[q + 1..])
-                    .fold(cost[first], |m, &c| if c < m { c } else { m });
-                let nearest = (first..n)
-                    .find(|&r| r != q && cost[r] == low)
-                    .unwrap_or(first);
-                class[nearest] == class[q]
+                nearest_other(&scaled, &w, q, &mut cost).is_some_and(|r| class[r] == class[q])
             })
             .count();
         let acc = if n > 0 {
@@ -211,6 +201,50 @@ pub fn fit_weights(matrices: &[Vec<f32>; 4], class: &[u32], transition_scale: f3
         },
         fit_accuracy: best.1.max(0.0),
     }
+}
+
+/// The segment nearest to `q` (row `q` of the `n × n` matrices) under weighting `w`, other
+/// than `q` itself: the first of equals (`None` without another segment). A NaN cost (an
+/// infinite distance under a zero weight) is never nearest, except that the first other
+/// segment stands when its own cost is NaN: a running `<` from it never moves. `cost` is
+/// scratch of length `n`.
+fn nearest_other(
+    scaled: &[Vec<f32>; 4],
+    w: &[f32; 4],
+    q: usize,
+    cost: &mut [f32],
+) -> Option<usize> {
+    let n = cost.len();
+    let first = usize::from(q == 0);
+    if first >= n {
+        return None;
+    }
+    // Every cost of the row first (plain arithmetic LLVM vectorises).
+    let row = |k: usize| &scaled[k][q * n..(q + 1) * n];
+    let (s0, s1, s2, s3) = (row(0), row(1), row(2), row(3));
+    for (r, c) in cost.iter_mut().enumerate() {
+        *c = w[0] * s0[r] + w[1] * s1[r] + w[2] * s2[r] + w[3] * s3[r];
+    }
+    if cost[first].is_nan() {
+        return Some(first);
+    }
+    // The smallest value in eight running minima (NaN, which q itself is made, never
+    // passes a `<`): the value one running minimum from the first other segment reaches,
+    // in vector lanes.
+    cost[q] = f32::NAN;
+    let mut lanes = [f32::INFINITY; 8];
+    let mut chunks = cost.chunks_exact(8);
+    for chunk in chunks.by_ref() {
+        for (m, &c) in lanes.iter_mut().zip(chunk) {
+            *m = if c < *m { c } else { *m };
+        }
+    }
+    let low = chunks
+        .remainder()
+        .iter()
+        .chain(&lanes)
+        .fold(f32::INFINITY, |m, &c| if c < m { c } else { m });
+    cost.iter().position(|&c| c == low).or(Some(first))
 }
 
 /// Mean squared geodesic angle (rad²) between two finger poses of equal layout.
@@ -355,5 +389,64 @@ mod tests {
         assert!((w.weights.iter().sum::<f32>() - 1.0).abs() < 1e-6);
         // Segment 2 has no classmate, so 2 of 3 is the best possible.
         assert!((w.fit_accuracy - 2.0 / 3.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn nearest_other_matches_a_running_minimum_with_ties_infinities_and_nans() {
+        // The reference: one running `<` over the other segments from the first of them,
+        // then the first segment at that value.
+        fn reference(cost: &[f32], q: usize) -> Option<usize> {
+            let first = usize::from(q == 0);
+            if first >= cost.len() {
+                return None;
+            }
+            let low = cost[..q]
+                .iter()
+                .chain(&cost[q + 1..])
+                .fold(cost[first], |m, &c| if c < m { c } else { m });
+            Some(
+                (first..cost.len())
+                    .find(|&r| r != q && cost[r] == low)
+                    .unwrap_or(first),
+            )
+        }
+        let mut rng = crate::rng::Rng::new(11);
+        let mut checked = 0;
+        for n in [1usize, 2, 3, 8, 9, 17, 40] {
+            // Few distinct values (ties), some infinite distances.
+            let matrices: [Vec<f32>; 4] = std::array::from_fn(|_| {
+                (0..n * n)
+                    .map(|_| match rng.below(10) {
+                        0 => f32::INFINITY,
+                        v => (v % 4) as f32,
+                    })
+                    .collect()
+            });
+            for w in [
+                [1.0, 0.0, 0.0, 0.0],
+                [0.5, 0.5, 0.0, 0.0],
+                [0.25; 4],
+                [0.0, 0.0, 0.0, 1.0],
+            ] {
+                let mut cost = vec![0.0; n];
+                for q in 0..n {
+                    let costs: Vec<f32> = (0..n)
+                        .map(|r| {
+                            (0..4)
+                                .map(|k| w[k] * matrices[k][q * n + r])
+                                .fold(0.0, |a, b| a + b)
+                        })
+                        .collect();
+                    let got = nearest_other(&matrices, &w, q, &mut cost);
+                    assert_eq!(
+                        got,
+                        reference(&costs, q),
+                        "n {n} q {q} w {w:?} costs {costs:?}"
+                    );
+                    checked += usize::from(costs.iter().any(|c| c.is_nan()));
+                }
+            }
+        }
+        assert!(checked > 10, "NaN costs were exercised {checked} times");
     }
 }
