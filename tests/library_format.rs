@@ -296,7 +296,8 @@ fn metadata_stored_in_place_gives_the_file_a_fresh_save_writes() {
         assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
         assert_same(&reread, &Library::load(&b).unwrap());
     }
-    // A library built in memory has no file to store into.
-    assert!(lib.store_meta_in_place().is_err());
+    // A library built in memory has no file to store into, and says so (not ": …").
+    let message = lib.store_meta_in_place().unwrap_err().to_string();
+    assert!(message.starts_with("this library was built in memory"), "{message}");
     std::fs::remove_dir_all(&dir).ok();
 }

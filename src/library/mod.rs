@@ -142,6 +142,9 @@ pub enum LibraryError {
     Corrupt { path: PathBuf, section: String },
     #[error("{}: invalid library: {detail}", path.display())]
     Invalid { path: PathBuf, detail: String },
+    /// An operation on the library's file, asked of a library that has none.
+    #[error("this library was built in memory and has no file: {what} (save it first)")]
+    NoFile { what: &'static str },
     #[error(transparent)]
     Write(#[from] WriteError),
 }
@@ -626,9 +629,8 @@ impl Library {
             ..
         } = &self.fingers
         else {
-            return Err(LibraryError::Invalid {
-                path: PathBuf::new(),
-                detail: "a library built in memory has no file to store its metadata in".into(),
+            return Err(LibraryError::NoFile {
+                what: "its metadata cannot be stored in place",
             });
         };
         let write_err = |source| {
