@@ -399,15 +399,7 @@ impl PyLibrary {
         method: &str,
         hand_map: Option<PathBuf>,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let sides = sides(hand)?;
-        let options = EstimateOptions {
-            method: self::method(method)?,
-            ..EstimateOptions::default()
-        };
-        let synth = SynthOptions {
-            transitions: transitions_option(transitions)?,
-            ..SynthOptions::default()
-        };
+        let (sides, options, synth) = synth_settings(hand, method, transitions)?;
         let mut notes = Vec::new();
         let result = py.allow_threads(|| -> Result<_, String> {
             let estimators = self.synth_estimators(&sides, options, &mut notes)?;
@@ -456,6 +448,24 @@ impl PyLibrary {
         warn_all(py, notes.into_iter())?;
         Ok(report)
     }
+}
+
+/// What `hand=`, `method=` and `transitions=` of the synth calls ask for.
+fn synth_settings(
+    hand: &str,
+    method: &str,
+    transitions: &str,
+) -> PyResult<(Vec<HandSide>, EstimateOptions, SynthOptions)> {
+    let sides = sides(hand)?;
+    let options = EstimateOptions {
+        method: self::method(method)?,
+        ..EstimateOptions::default()
+    };
+    let synth = SynthOptions {
+        transitions: transitions_option(transitions)?,
+        ..SynthOptions::default()
+    };
+    Ok((sides, options, synth))
 }
 
 fn transitions_option(name: &str) -> PyResult<Transitions> {
@@ -767,15 +777,7 @@ impl PyLibrary {
         hand_map: Option<PathBuf>,
     ) -> PyResult<PySynthesis> {
         let input = input_bvh(py, bvh)?;
-        let sides = sides(hand)?;
-        let options = EstimateOptions {
-            method: self::method(method)?,
-            ..EstimateOptions::default()
-        };
-        let synth = SynthOptions {
-            transitions: transitions_option(transitions)?,
-            ..SynthOptions::default()
-        };
+        let (sides, options, synth) = synth_settings(hand, method, transitions)?;
         let mut notes = Vec::new();
         let result = py.allow_threads(|| -> Result<_, String> {
             let (lib, backend) = (&*self.library, &*self.backend);
