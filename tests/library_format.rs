@@ -298,6 +298,9 @@ fn metadata_stored_in_place_gives_the_file_a_fresh_save_writes() {
     }
     // A library built in memory has no file to store into, and says so (not ": …").
     let message = lib.store_meta_in_place().unwrap_err().to_string();
-    assert!(message.starts_with("this library was built in memory"), "{message}");
+    assert!(
+        message.starts_with("this library was built in memory"),
+        "{message}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
