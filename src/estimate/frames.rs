@@ -803,27 +803,22 @@ impl<B: Backend> FrameFit<B> {
         keeps: impl Fn(u32) -> bool,
         group_of: impl Fn(usize) -> u32,
     ) -> Result<Self, EngineError> {
-        // A segment's rows are consecutive: ask `keeps` once per segment, not per row.
-        let mut last: Option<(u32, bool)> = None;
-        let kept: Vec<u32> = (0..frames.rows() as u32)
-            .filter(|&r| {
-                let g = frames.segment[r as usize];
-                match last {
-                    Some((s, k)) if s == g => k,
-                    _ => {
-                        let k = keeps(g);
-                        last = Some((g, k));
-                        k
-                    }
-                }
-            })
-            .collect();
+        // The segments in row order, each its rows' sums: `keeps` asked once per segment
+        // gives both the kept rows and the scaler's sums.
+        let mut kept: Vec<u32> = Vec::new();
+        let mut sums = FeatureSums::new(&frames.sum_shift);
+        let mut first_row = 0u32;
+        for (g, s) in &frames.segment_sums {
+            let rows = first_row..first_row + s.rows as u32;
+            if keeps(*g) {
+                sums.add(s);
+                kept.extend(rows.clone());
+            }
+            first_row = rows.end;
+        }
+        debug_assert_eq!(first_row as usize, frames.rows());
         let dim = frames.dim;
         let row = |r: u32| &frames.features[r as usize * dim..(r as usize + 1) * dim];
-        let mut sums = FeatureSums::new(&frames.sum_shift);
-        for (_, s) in frames.segment_sums.iter().filter(|(g, _)| keeps(*g)) {
-            sums.add(s);
-        }
         let scaler = FrameScaler::from_sums(&sums, &options.window);
         let stride = options.stride.max(1);
         let references: Vec<u32> = kept.iter().copied().step_by(stride).collect();

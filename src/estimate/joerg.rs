@@ -160,22 +160,26 @@ pub fn fit_weights(matrices: &[Vec<f32>; 4], class: &[u32], transition_scale: f3
         };
         spread(a).total_cmp(&spread(b))
     });
+    // Normalised, each weighting once: a multiple of an earlier one normalises to the same
+    // bits, so it would score the same and could not beat it (only a strictly better score
+    // replaces the best).
+    let mut weightings: Vec<[f32; 4]> = Vec::with_capacity(grid.len());
+    for w in grid {
+        let total: f32 = w.iter().sum();
+        let w = w.map(|x| x / total);
+        if !weightings
+            .iter()
+            .any(|o| o.map(f32::to_bits) == w.map(f32::to_bits))
+        {
+            weightings.push(w);
+        }
+    }
     // Each kind divided by its scale once, so a weighting's cost is a plain dot product.
     let scaled: [Vec<f32>; 4] =
         std::array::from_fn(|k| matrices[k].iter().map(|d| d / scales[k]).collect());
     let mut best = ([0.25f32; 4], -1.0f32);
     let mut cost = vec![0.0f32; n];
-    let mut tried: Vec<[u32; 4]> = Vec::new();
-    for w in grid {
-        let total: f32 = w.iter().sum();
-        let w = w.map(|x| x / total);
-        // A multiple of an earlier weighting normalises to the same bits, so it scores the
-        // same and cannot beat it (only a strictly better score replaces the best).
-        let bits = w.map(f32::to_bits);
-        if tried.contains(&bits) {
-            continue;
-        }
-        tried.push(bits);
+    for w in weightings {
         let correct = (0..n)
             .filter(|&q| {
                 nearest_other(&scaled, &w, q, &mut cost).is_some_and(|r| class[r] == class[q])

@@ -36,6 +36,12 @@ pub fn angle_between(a: Quat, b: Quat) -> f32 {
     4.0 * (a - b).length().atan2((a + b).length())
 }
 
+/// The lower bound (degrees) of [`angle_between`] that a chord `c` = |a − b| between
+/// sign-aligned unit quaternions gives: the angle 4·asin(c/2) is at least 2c radians.
+pub fn chord_bound_deg(c: f32) -> f64 {
+    (2.0 * c).to_degrees() as f64
+}
+
 /// A sum of (sign-aligned, weighted) unit quaternions as a rotation: normalised, or
 /// `fallback` when the sum is (nearly) zero and has no direction.
 pub fn normalized_or(sum: glam::Vec4, fallback: Quat) -> Quat {
@@ -104,9 +110,9 @@ pub fn finger_error(predicted: &[Quat], truth: &[Quat]) -> (f64, usize) {
 
 /// [`finger_error`]'s mean (the same sum in the same order), or `None` where the mean
 /// exceeds `limit`: a search for the smallest error stops measuring a candidate that
-/// cannot win. The arctangents are the cost, so a bound without them comes first: the
-/// angle 4·atan2(c, |a + b|) of a sign-aligned chord c = |a − b| is at least 2c (within
-/// 0.3 % of it up to 30°), so most losers are told apart by their chords alone.
+/// cannot win. The arctangents are the cost, so a bound without them comes first:
+/// [`chord_bound_deg`] (within 0.3 % of the angle up to 30°), which tells most losers
+/// apart by their chords alone.
 pub fn mean_finger_error_below(predicted: &[Quat], truth: &[Quat], limit: f64) -> Option<f64> {
     let n = predicted.len().min(truth.len()).max(1) as f64;
     let chords: f64 = predicted
@@ -114,7 +120,7 @@ pub fn mean_finger_error_below(predicted: &[Quat], truth: &[Quat], limit: f64) -
         .zip(truth)
         .map(|(a, b)| {
             let b = if a.dot(*b) < 0.0 { -*b } else { *b };
-            (2.0 * (*a - b).length()).to_degrees() as f64
+            chord_bound_deg((*a - b).length())
         })
         .sum();
     // Each term is rounded (a few ulps in f32) and the quaternions are unit only to about

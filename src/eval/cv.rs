@@ -15,7 +15,8 @@ use crate::estimate::pipeline::{
 };
 use crate::estimate::retrieve::{align, blended_fingers, AlignedRetrieval};
 use crate::estimate::stats::{
-    finger_error, mean_finger_error_below, normalized_or, turning, FeatureRow, FEATURE_NAMES,
+    chord_bound_deg, finger_error, mean_finger_error_below, normalized_or, turning, FeatureRow,
+    FEATURE_NAMES,
 };
 use crate::estimate::tune::{tune_frames, FrameTuning, TuneOptions};
 use crate::library::{Library, LibraryError, LibraryTake};
@@ -1452,11 +1453,6 @@ impl OracleBounds {
         }
         sum / q.rotations.len().max(1) as f64
     }
-}
-
-/// The error bound (degrees) a chord `c` between unit quaternions gives: 2c radians.
-fn chord_bound_deg(c: f32) -> f64 {
-    (2.0 * c).to_degrees() as f64
 }
 
 /// Rotations as 4-vectors on the w ≥ 0 side.
