@@ -431,7 +431,7 @@ def _hand_summary(h, added_bones):
         ": " + ", ".join(gestures) if gestures else "", h["method"])
     c = h.get("confidence")
     if c:
-        text += ", confidence %.2f (%.0f%% of frames drawn toward the mean pose)" % (
+        text += ", confidence %.2f (%.0f%% of frames drawn toward the median pose)" % (
             c["mean"], 100.0 * c["low_share"])
     text += ", %d finger bones keyed" % len(h["joints"])
     if added_bones:

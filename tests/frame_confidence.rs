@@ -3,7 +3,7 @@
 //! density of its nearest neighbour's class, so a hand that idles most of the time does not
 //! make its strokes look like outliers), the same take played eight times faster (wrist
 //! motion unlike any library frame) is not, and a frame of confidence 0 gets exactly the
-//! library's mean pose.
+//! library's median pose (the fit's fallback).
 use fmgpu::cpu::CpuBackend;
 use fmgpu::estimate::frames::FrameOptions;
 use fmgpu::estimate::pipeline::{EstimateOptions, Estimator, FrameTune, Method};
@@ -35,7 +35,7 @@ fn faster(bvh: &Bvh, step: usize) -> Bvh {
 }
 
 #[test]
-fn known_gestures_are_confident_unknown_motion_is_not_and_falls_to_the_mean_pose() {
+fn known_gestures_are_confident_unknown_motion_is_not_and_falls_to_the_median_pose() {
     let backend = CpuBackend::new();
     let mut files: Vec<PathBuf> = std::fs::read_dir(mini().join("gestures"))
         .expect("datasets_mini/gestures")
@@ -95,18 +95,18 @@ fn known_gestures_are_confident_unknown_motion_is_not_and_falls_to_the_mean_pose
             share_confident(c)
         );
         let fingers = unknown.fingers.as_ref().expect("fingers");
-        let joints = fit.mean_pose.len();
-        // Each pose is slerped from the mean pose by the frame's confidence: no further
-        // from it than c × 180° (exactly the mean pose at 0).
+        let joints = fit.fallback_pose.len();
+        // Each pose is slerped from the fallback pose by the frame's confidence: no further
+        // from it than c × 180° (exactly the fallback at 0).
         for (t, &ct) in c.iter().enumerate() {
             for (q, m) in fingers[t * joints..(t + 1) * joints]
                 .iter()
-                .zip(&fit.mean_pose)
+                .zip(&fit.fallback_pose)
             {
                 let bound = ct * std::f32::consts::PI + 1e-3;
                 assert!(
                     angle_between(*q, *m) <= bound,
-                    "{side} frame {t} (confidence {ct}): too far from the mean pose"
+                    "{side} frame {t} (confidence {ct}): too far from the fallback pose"
                 );
             }
         }

@@ -85,7 +85,7 @@ class Synthesis:
     @property
     def confidence(self) -> Dict[str, npt.NDArray[np.float32]]:
         """The per-frame method's confidence per hand ("left", "right"): one value per frame
-        in [0, 1], below 1 where the frame is drawn toward the library's mean pose; empty
+        in [0, 1], below 1 where the frame is drawn toward the library's median pose; empty
         for the segment methods."""
     @property
     def bvh(self) -> Bvh: ...

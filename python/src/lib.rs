@@ -919,7 +919,7 @@ impl PySynthesis {
 
     /// The per-frame method's confidence per hand: `{"left": array, ...}`, each a float32
     /// array of one value per frame in [0, 1] (1: the frame's nearest library frames are
-    /// as near as a known gesture's; below 1 it is drawn toward the library's mean pose).
+    /// as near as a known gesture's; below 1 it is drawn toward the library's median pose).
     /// Empty for the segment methods.
     #[getter]
     fn confidence<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {

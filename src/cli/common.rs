@@ -327,7 +327,7 @@ pub struct MethodArgs {
     /// Per-frame method: a frame whose nearest library frame is NEAR times the typical
     /// held-out distance of that frame's class (passive, or its gesture type) or closer
     /// keeps its neighbours' pose; from there to FAR times it is drawn to the library's
-    /// mean pose (a gesture the library lacks). `0,0`: off [default: 1.5,3].
+    /// median pose (a gesture the library lacks). `0,0`: off [default: 1.5,3].
     #[arg(long, value_delimiter = ',', num_args = 1, value_name = "NEAR,FAR")]
     pub frames_confidence: Vec<f32>,
     /// Per-frame method: every n-th library frame is a reference.

@@ -5,7 +5,7 @@
 //! backend's nearest-neighbour search, and their finger poses are averaged in quaternion
 //! space and lightly smoothed over time. This module holds the host side: the window
 //! features, their scaling, pose averaging and smoothing.
-use super::stats::{normalized_or, slerp};
+use super::stats::{median_quat, normalized_or, slerp};
 use crate::engine::{Backend, EngineError, Points};
 use crate::library::{Library, LibraryError};
 use crate::motion::analysis::HandTake;
@@ -285,6 +285,28 @@ pub fn average_pose<'p>(
     }
 }
 
+/// Joint by joint, the geometric median ([`median_quat`]) of the poses of `rows`, from
+/// `mean`: over at most [`MEDIAN_SAMPLE`] of them spread evenly, so a fit over a big
+/// library costs no more than one over a small one.
+fn median_pose(frames: &LibraryFrames, rows: &[u32], mean: &[Quat]) -> Vec<Quat> {
+    let step = rows.len().div_ceil(MEDIAN_SAMPLE).max(1);
+    let sample: Vec<usize> = rows.iter().step_by(step).map(|&r| r as usize).collect();
+    let mut joint = Vec::with_capacity(sample.len());
+    mean.iter()
+        .enumerate()
+        .map(|(j, &m)| {
+            joint.clear();
+            joint.extend(sample.iter().map(|&r| frames.pose(r)[j]));
+            median_quat(&joint, m, MEDIAN_ITERATIONS)
+        })
+        .collect()
+}
+
+/// The frames [`median_pose`] looks at, and its most reweighting steps (it stops sooner
+/// once a step no longer lowers the mean angle).
+const MEDIAN_SAMPLE: usize = 1024;
+const MEDIAN_ITERATIONS: usize = 16;
+
 /// Gaussian smoothing over time of `frames × joints` rotations (σ in frames; 0 leaves
 /// them as they are): each output frame is the normalised, sign-aligned weighted mean of
 /// its neighbours within 3σ, the window clipped at the ends.
@@ -538,7 +560,7 @@ pub struct FrameOptions {
     /// Every n-th library frame is a reference (neighbouring frames are near copies).
     pub stride: usize,
     /// How far a frame's nearest neighbour may be before its pose is drawn toward the
-    /// library's mean pose (a gesture the library lacks).
+    /// library's median pose (a gesture the library lacks).
     #[serde(default = "Confidence::off")]
     pub confidence: Confidence,
 }
@@ -546,7 +568,7 @@ pub struct FrameOptions {
 /// A frame's confidence from its nearest neighbour's distance d, in units of the fit's
 /// typical held-out nearest distance (a frame of a take the library does not hold, but
 /// whose gestures it does): 1 up to `near`, falling linearly to 0 at `far`; the pose is
-/// slerped from the mean pose toward the neighbours' by the confidence. `far` ≤ `near`
+/// slerped from [`FrameFit::fallback_pose`] toward the neighbours' by the confidence. `far` ≤ `near`
 /// turns it off.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Confidence {
@@ -556,10 +578,10 @@ pub struct Confidence {
 
 impl Default for Confidence {
     /// Measured against the class-wise distance scales of [`FrameFit`]: on the hard
-    /// generated set with its gesture types held out (`--cv label`) 1.5,3 keeps G at −21.7 %
-    /// (−28.8 % at 2,4, −44.8 % off) and costs nothing with files held out; nearer
-    /// thresholds lift the former further only by costing the latter (1,2.5: −13.6 % but
-    /// 49.0 % instead of 50.8 % leave-one-file-out, see README).
+    /// generated set (seed 1) with its gesture types held out (`--cv label`) 1.5,3 keeps G
+    /// at −20.7 % (−28.5 % at 2,4, −34.2 % off) and costs nothing with files held out;
+    /// nearer thresholds lift the former further only by costing the latter (1,2.5: −11.8 %
+    /// but 49.7 % instead of 51.1 % leave-one-file-out, see README).
     fn default() -> Self {
         Confidence {
             near: 1.5,
@@ -764,8 +786,13 @@ pub struct FrameFit<B: Backend> {
     pub scaler: FrameScaler,
     /// Per reference set: which frames it holds (rows of `frames`), and the resident set.
     sets: Vec<(FrameSet, Vec<u32>, B::PointRefs)>,
-    /// The mean finger pose of the fit's frames (what an unconfident frame falls back to).
+    /// The mean finger pose of the fit's frames.
     pub mean_pose: Vec<Quat>,
+    /// What an unconfident frame falls back to: joint by joint, the rotation of least mean
+    /// angle to the fit's frames (their geometric median), which the finger error favours
+    /// over the mean when the gesture is unknown (on the hard set with its gesture types
+    /// held out, G −20.7 % / −13.6 % against −21.7 % / −15.8 % for the mean, see README).
+    pub fallback_pose: Vec<Quat>,
     /// The typical nearest-neighbour distance (unsquared) of a reference frame among the
     /// references of other groups: the unit of [`Confidence`]; 0 when there is no other
     /// group.
@@ -853,12 +880,14 @@ impl<B: Backend> FrameFit<B> {
             joints,
             &mut mean_pose,
         );
+        let fallback_pose = median_pose(&frames, &kept, &mean_pose);
         let mut fit = FrameFit {
             options,
             frames,
             scaler,
             sets,
             mean_pose,
+            fallback_pose,
             distance_scale: 0.0,
             class_scales: Default::default(),
             segment_class: library
@@ -1081,7 +1110,7 @@ impl<B: Backend> FrameFit<B> {
             );
             if fall_back && !row.is_empty() {
                 let c = confidences[t];
-                for (q, &m) in pose.iter_mut().zip(&self.mean_pose) {
+                for (q, &m) in pose.iter_mut().zip(&self.fallback_pose) {
                     *q = slerp(m, *q, c);
                 }
             }

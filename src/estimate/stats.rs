@@ -74,6 +74,37 @@ pub fn mean_quat(quats: impl Iterator<Item = Quat> + Clone) -> Option<Quat> {
     Some(reference)
 }
 
+/// The rotation nearest `quats` on the whole (their geometric median on the rotation
+/// group), by Weiszfeld's reweighting from `start`: each step is the normalised, sign-
+/// aligned mean weighted by the inverse distance, and the best point met is kept, so the
+/// summed distance never rises above `start`'s. Distances are chords |a − b| of sign-aligned
+/// quaternions, 2·sin(θ/4) for an angle θ: no arctangents, and the same order as the angle
+/// (proportional to it within 1.2 % up to 60°). Where fingers are uncertain, the median is
+/// the static pose the mean-angle error favours: unlike the mean, it is not pulled toward
+/// rare poses. `start` for an empty set.
+pub fn median_quat(quats: &[Quat], start: Quat, iterations: usize) -> Quat {
+    let mut at = glam::Vec4::from(start);
+    let mut best = (f32::INFINITY, at);
+    for _ in 0..=iterations {
+        let mut sum = glam::Vec4::ZERO;
+        let mut cost = 0.0f32;
+        for &q in quats {
+            let v = glam::Vec4::from(q);
+            let v = if v.dot(at) < 0.0 { -v } else { v };
+            let chord = (v - at).length();
+            cost += chord;
+            // The floor keeps a member that sits on the point from taking all the weight.
+            sum += v / chord.max(1e-6);
+        }
+        if cost >= best.0 * (1.0 - 1e-6) {
+            break;
+        }
+        best = (cost, at);
+        at = normalized_or(sum, Quat::from_vec4(at)).into();
+    }
+    Quat::from_vec4(best.1)
+}
+
 /// A standard deviation that never divides by zero: at least `floor`, and at least a
 /// millionth of the mean's size (a constant feature in a one-example class).
 pub fn guard_std(std: f32, mean: f32, floor: f32) -> f32 {
@@ -188,6 +219,58 @@ mod tests {
         let m = mean_quat(qs.iter().copied()).unwrap();
         assert!(angle_between(m, Quat::from_rotation_z(FRAC_PI_2)) < 1e-4);
         assert!(mean_quat(std::iter::empty()).is_none());
+    }
+
+    #[test]
+    fn the_median_rotation_is_a_minimum_of_the_mean_angle_below_the_mean_and_every_member() {
+        let mut rng = crate::rng::Rng::new(11);
+        let total = |m: Quat, qs: &[Quat]| -> f64 {
+            qs.iter().map(|&q| angle_between(m, q) as f64).sum::<f64>() / qs.len() as f64
+        };
+        for case in 0..20 {
+            // A skewed set: most members near one pose, the rest near another far away,
+            // with random signs.
+            let a = Quat::from_rotation_x(rng.range_f32(-1.0, 1.0))
+                * Quat::from_rotation_y(rng.range_f32(-1.0, 1.0));
+            let b = a * Quat::from_rotation_z(rng.range_f32(0.6, 1.4));
+            let n = 5 + case * 3;
+            let qs: Vec<Quat> = (0..n)
+                .map(|i| {
+                    let centre = if i % 10 < 7 { a } else { b };
+                    let jitter = Quat::from_rotation_x(rng.range_f32(-0.15, 0.15))
+                        * Quat::from_rotation_z(rng.range_f32(-0.15, 0.15));
+                    let q = centre * jitter;
+                    if rng.next_f32() < 0.5 {
+                        -q
+                    } else {
+                        q
+                    }
+                })
+                .collect();
+            let mean = mean_quat(qs.iter().copied()).unwrap();
+            let median = median_quat(&qs, mean, 32);
+            let at_median = total(median, &qs);
+            assert!(at_median <= total(mean, &qs) + 1e-6, "case {case}");
+            // Below the best member (the medoid: an exhaustive reference over the set)...
+            let medoid = qs
+                .iter()
+                .map(|&q| total(q, &qs))
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                at_median <= medoid + 1e-5,
+                "case {case}: {at_median} > {medoid}"
+            );
+            // ...and no small turn about any axis improves it by more than rounding.
+            for axis in [glam::Vec3::X, glam::Vec3::Y, glam::Vec3::Z] {
+                for step in [-2e-3f32, 2e-3] {
+                    let moved = (median * Quat::from_axis_angle(axis, step)).normalize();
+                    assert!(at_median <= total(moved, &qs) + 2e-5, "case {case}");
+                }
+            }
+        }
+        assert_eq!(median_quat(&[], Quat::IDENTITY, 8), Quat::IDENTITY);
+        let one = Quat::from_rotation_y(0.4);
+        assert!(angle_between(median_quat(&[one], Quat::IDENTITY, 8), one) < 1e-3);
     }
 
     #[test]

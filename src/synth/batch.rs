@@ -71,7 +71,7 @@ pub struct ErrorReport {
 pub struct ConfidenceReport {
     /// Mean per-frame confidence in [0, 1].
     pub mean: f32,
-    /// Share of frames below full confidence (drawn toward the library's mean pose).
+    /// Share of frames below full confidence (drawn toward the library's median pose).
     pub low_share: f32,
 }
 
