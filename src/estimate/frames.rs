@@ -303,7 +303,7 @@ fn median_pose(frames: &LibraryFrames, rows: &[u32], mean: &[Quat]) -> Vec<Quat>
 }
 
 /// The frames [`median_pose`] looks at, and its most reweighting steps (it stops sooner
-/// once a step no longer lowers the mean angle).
+/// once a step no longer lowers the summed distance).
 const MEDIAN_SAMPLE: usize = 1024;
 const MEDIAN_ITERATIONS: usize = 16;
 
@@ -788,10 +788,11 @@ pub struct FrameFit<B: Backend> {
     sets: Vec<(FrameSet, Vec<u32>, B::PointRefs)>,
     /// The mean finger pose of the fit's frames.
     pub mean_pose: Vec<Quat>,
-    /// What an unconfident frame falls back to: joint by joint, the rotation of least mean
-    /// angle to the fit's frames (their geometric median), which the finger error favours
-    /// over the mean when the gesture is unknown (on the hard set with its gesture types
-    /// held out, G −20.7 % / −13.6 % against −21.7 % / −15.8 % for the mean, see README).
+    /// What an unconfident frame falls back to: joint by joint, the rotation nearest the
+    /// fit's frames on the whole (their geometric median, [`median_quat`]), which the
+    /// finger error favours over the mean when the gesture is unknown (on the hard set with
+    /// its gesture types held out, G −20.7 % / −13.7 % against −21.7 % / −15.8 % for the
+    /// mean, see README).
     pub fallback_pose: Vec<Quat>,
     /// The typical nearest-neighbour distance (unsquared) of a reference frame among the
     /// references of other groups: the unit of [`Confidence`]; 0 when there is no other
