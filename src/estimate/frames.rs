@@ -568,8 +568,8 @@ pub struct FrameOptions {
 /// A frame's confidence from its nearest neighbour's distance d, in units of the fit's
 /// typical held-out nearest distance (a frame of a take the library does not hold, but
 /// whose gestures it does): 1 up to `near`, falling linearly to 0 at `far`; the pose is
-/// slerped from [`FrameFit::fallback_pose`] toward the neighbours' by the confidence. `far` ≤ `near`
-/// turns it off.
+/// slerped from [`FrameFit::fallback_pose`] toward the neighbours' by the confidence.
+/// `far` ≤ `near` turns it off.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Confidence {
     pub near: f32,
@@ -792,7 +792,7 @@ pub struct FrameFit<B: Backend> {
     /// fit's frames on the whole (their geometric median, [`median_quat`]), which the
     /// finger error favours over the mean when the gesture is unknown (on the hard set with
     /// its gesture types held out, G −20.7 % / −13.7 % against −21.7 % / −15.8 % for the
-    /// mean, see README).
+    /// mean, see README). The mean pose while [`FrameOptions::confidence`] is off.
     pub fallback_pose: Vec<Quat>,
     /// The typical nearest-neighbour distance (unsquared) of a reference frame among the
     /// references of other groups: the unit of [`Confidence`]; 0 when there is no other
@@ -881,7 +881,12 @@ impl<B: Backend> FrameFit<B> {
             joints,
             &mut mean_pose,
         );
-        let fallback_pose = median_pose(&frames, &kept, &mean_pose);
+        // Nothing falls back while the confidence is off: no median to find then.
+        let fallback_pose = if options.confidence.is_on() {
+            median_pose(&frames, &kept, &mean_pose)
+        } else {
+            mean_pose.clone()
+        };
         let mut fit = FrameFit {
             options,
             frames,
