@@ -70,8 +70,8 @@ fn a_folds_tuning_is_the_tuning_of_a_library_without_its_held_out_file() {
     let rest_index = HandIndex::new(&backend, &rest, side, 0.0).expect("index");
     let reference = tune_frames(&rest_index, base, |_| true, &options).expect("tuning");
 
-    // 4 windows × 3 k × 3 smoothings, each scored on held-out takes.
-    assert_eq!(fold.trials.len(), 36);
+    // 4 windows × 3 k × 3 smoothings × 3 pulls, each scored on held-out takes.
+    assert_eq!(fold.trials.len(), 108);
     assert!(fold.units >= 2 && fold.frames > 100, "{fold:?}");
     assert_eq!(
         fold, reference,
@@ -81,25 +81,34 @@ fn a_folds_tuning_is_the_tuning_of_a_library_without_its_held_out_file() {
     let with_it = tune_frames(&full_index, base, |_| true, &options).expect("tuning");
     assert_ne!(with_it.trials, fold.trials);
 
-    // The choice is the most accurate trial whose speed ratio is in range, unless the
-    // untuned setting is lively and within the margin of it.
+    // The choice is the most accurate full-pull trial whose speed ratio is in range, unless
+    // the untuned setting is lively and within the margin of it; then the most accurate
+    // lively trial with less pull where that beats it by the margin.
     let (lo, hi) = options.speed_range;
     let chosen = fold.chosen_trial().expect("chosen trial");
     let lively = |t: &&fmgpu::estimate::tune::Trial| (lo..=hi).contains(&t.speed_ratio);
+    let most_accurate = |full: bool| {
+        fold.trials
+            .iter()
+            .filter(|t| (t.pull == 1.0) == full)
+            .filter(lively)
+            .min_by(|a, b| a.error_deg.total_cmp(&b.error_deg))
+    };
     let untuned = fold
         .trials
         .iter()
         .find(|t| t.tries(&base))
         .expect("the untuned setting is a trial");
-    if let Some(best) = fold
-        .trials
-        .iter()
-        .filter(lively)
-        .min_by(|a, b| a.error_deg.total_cmp(&b.error_deg))
-    {
+    assert!(fold.trials.iter().any(|t| t.pull < 1.0), "no pull tried");
+    if let Some(best) = most_accurate(true) {
         let keeps_untuned =
             lively(&untuned) && best.error_deg > untuned.error_deg * (1.0 - options.margin);
-        assert_eq!(chosen, if keeps_untuned { untuned } else { best });
+        let first = if keeps_untuned { untuned } else { best };
+        let expected = match most_accurate(false) {
+            Some(p) if p.error_deg < first.error_deg * (1.0 - options.margin) => p,
+            _ => first,
+        };
+        assert_eq!(chosen, expected);
     }
     assert!(
         chosen.error_deg < fold.mean_pose_deg,

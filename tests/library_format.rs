@@ -62,6 +62,7 @@ fn sample_library(n: usize, seed: u64) -> Library {
             chosen: fmgpu::estimate::frames::FrameOptions {
                 k: 4,
                 smoothing_s: 0.1,
+                pull: 0.75,
                 ..Default::default()
             },
             held_out: fmgpu::estimate::tune::HeldOut::Block,

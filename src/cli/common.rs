@@ -300,10 +300,11 @@ pub struct MethodArgs {
     /// orientation only, as Eq. 10).
     #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
     pub position_weight: f32,
-    /// Per-frame method: where the window, weights, k and smoothing come from: stored (the
-    /// choice `fmgpu index` tuned on the library; tuned now if it has none), now (tune on
-    /// the library now) or off (the values below). Giving any of --frames-k,
-    /// --frames-window-s, --frames-weights, --frames-smoothing-s turns tuning off.
+    /// Per-frame method: where the window, weights, k, smoothing and pull come from: stored
+    /// (the choice `fmgpu index` tuned on the library; tuned now if it has none), now (tune
+    /// on the library now) or off (the values below). Giving any of --frames-k,
+    /// --frames-window-s, --frames-weights, --frames-smoothing-s, --frames-pull turns tuning
+    /// off.
     #[arg(long, default_value = "stored", value_parser = parse_frame_tune)]
     pub frames_tune: FrameTune,
     /// Per-frame method: library frames averaged per input frame [untuned: 8].
@@ -327,9 +328,14 @@ pub struct MethodArgs {
     /// Per-frame method: a frame whose nearest library frame is NEAR times the typical
     /// held-out distance of that frame's class (passive, or its gesture type) or closer
     /// keeps its neighbours' pose; from there to FAR times it is drawn to the library's
-    /// median pose (a gesture the library lacks). `0,0`: off [default: 1.5,3].
+    /// median pose (a gesture the library lacks). `0,0`: off [default: 1,4].
     #[arg(long, value_delimiter = ',', num_args = 1, value_name = "NEAR,FAR")]
     pub frames_confidence: Vec<f32>,
+    /// Per-frame method: how far a fully confident frame goes from the median pose toward
+    /// its neighbours' pose, 0 to 1 [untuned: 1]. Less hedges where the library's neighbours
+    /// are noisy; the tuning tries 1 and 0.75.
+    #[arg(long, value_name = "0..1")]
+    pub frames_pull: Option<f32>,
     /// Per-frame method: every n-th library frame is a reference.
     #[arg(long, default_value_t = FrameOptions::default().stride)]
     pub frames_stride: usize,
@@ -375,10 +381,15 @@ impl MethodArgs {
         if !(smoothing_s.is_finite() && (0.0..=2.0).contains(&smoothing_s)) {
             bail!("--frames-smoothing-s {smoothing_s}: expected 0 to 2 seconds");
         }
+        let pull = self.frames_pull.unwrap_or(d.pull);
+        if !(pull.is_finite() && (0.0..=1.0).contains(&pull)) {
+            bail!("--frames-pull {pull}: expected 0 to 1");
+        }
         let fixed = self.frames_k.is_some()
             || self.frames_window_s.is_some()
             || !self.frames_weights.is_empty()
-            || self.frames_smoothing_s.is_some();
+            || self.frames_smoothing_s.is_some()
+            || self.frames_pull.is_some();
         Ok(EstimateOptions {
             method,
             blend: self.blend.max(1),
@@ -404,8 +415,9 @@ impl MethodArgs {
                             far: *far,
                         }
                     }
-                    c => bail!("--frames-confidence {c:?}: expected NEAR,FAR (e.g. 1.5,3)"),
+                    c => bail!("--frames-confidence {c:?}: expected NEAR,FAR (e.g. 1,4)"),
                 },
+                pull,
             },
             frames_tune: if fixed {
                 FrameTune::Off

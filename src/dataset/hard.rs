@@ -154,6 +154,23 @@ const SHAPES: [(Shape, &str); 10] = [
     (Shape::Hook, "hook"),
 ];
 
+/// The forearm roll (degrees, + turns the palm up) each of [`SHAPES`] is most often made
+/// at. Real gestures come in families of hand shape and forearm orientation (open hands
+/// palm up to offer or ask, palm down to flatten or stop; a pointing index pronated;
+/// precision grips near neutral), so a gesture the library lacks often shares its hand
+/// with gestures of a similar wrist: with gesture types held out, per-frame nearest
+/// neighbours then do about as well as the mean pose, as they do on real captures (issue
+/// 10: G −11 % and +8 % on its two held-out real sets), not far worse.
+const PREFERRED_TWIST: [f64; 10] = [
+    15.0, -35.0, -45.0, 70.0, 90.0, 45.0, -15.0, 5.0, 25.0, -60.0,
+];
+
+/// How tightly a hand shape follows the forearm roll (σ of [`random_shape`]'s weights,
+/// degrees): 30° puts the per-frame method without its fallback at G −5.7 % / −7.7 % on the
+/// default set (seeds 1 / 2) with gesture types held out; 25° gives +6.5 / +9.3 %, 35°
+/// −22 / −36 %, no tie at all (uniform shapes) −34 / −26 %.
+const SHAPE_TWIST_SIGMA: f64 = 30.0;
+
 /// Mean absolute difference of the 21 finger and thumb angles, degrees.
 pub(crate) fn shape_distance(a: &HandPose, b: &HandPose) -> f64 {
     let fingers = a
@@ -290,10 +307,22 @@ fn motion_steps(rng: &mut Rng, motion: Motion) -> Vec<Step> {
     }
 }
 
-/// A random hand shape: one of [`SHAPES`] varied by up to 12° an angle, its name, and the
-/// thumb–index gap it closes to (rings and pinches).
-fn random_shape(rng: &mut Rng) -> (HandPose, &'static str, Option<f64>) {
-    let (shape, name) = SHAPES[rng.below(SHAPES.len())];
+/// A random hand shape for a gesture made at forearm roll `twist` (degrees): one of
+/// [`SHAPES`], chosen with weights that fall off as a Gaussian of σ [`SHAPE_TWIST_SIGMA`]
+/// around each shape's [`PREFERRED_TWIST`], then varied by up to 8° an angle; its name, and
+/// the thumb–index gap it closes to (rings and pinches).
+fn random_shape(rng: &mut Rng, twist: f64) -> (HandPose, &'static str, Option<f64>) {
+    let weights = PREFERRED_TWIST.map(|p| (-0.5 * ((twist - p) / SHAPE_TWIST_SIGMA).powi(2)).exp());
+    let mut u = rng.next_f64() * weights.iter().sum::<f64>();
+    let mut i = weights.len() - 1;
+    for (k, &w) in weights.iter().enumerate() {
+        if u < w {
+            i = k;
+            break;
+        }
+        u -= w;
+    }
+    let (shape, name) = SHAPES[i];
     let pose = pose_jitter(rng, shape.pose(), 8.0);
     let gap = matches!(shape, Shape::Ok | Shape::Pinch).then(|| rng.range_f64(1.2, 2.4));
     (pose, name, gap)
@@ -370,11 +399,11 @@ fn sub_gesture(
             fingers: None,
         })
         .collect();
-    let (shape, name, gap) = random_shape(rng);
+    let (shape, name, gap) = random_shape(rng, key.twist);
     if rng.next_f64() < 0.3 {
         // The hand opens, closes or turns into another shape during the stroke.
         let at = rng.below(steps.len());
-        let other = random_shape(rng).0;
+        let other = random_shape(rng, key.twist).0;
         let mid = shape.lerp(&other, rng.range_f64(0.4, 0.9));
         steps[at].fingers = Some(Fingers::Pose(mid));
     }
@@ -526,7 +555,7 @@ fn sibling_subs(
                 s.dur *= rng.range_f64(0.9, 1.1);
                 s.fingers = None;
             }
-            let (shape, name, gap) = random_shape(rng);
+            let (shape, name, gap) = random_shape(rng, spec.key.twist);
             // Half to four fifths of the way to another shape: a related hand, not the same.
             spec.shape = own.spec.shape.lerp(&shape, rng.range_f64(0.5, 0.8));
             spec.thumb_gap = gap;
@@ -730,5 +759,40 @@ fn finish(
         duration,
         hands,
         body,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The mean forearm roll of the vocabulary's sub-gestures whose shape is one of `names`.
+    fn mean_twist(names: &[&str]) -> (f64, usize) {
+        let twists: Vec<f64> = vocabulary()
+            .iter()
+            .flat_map(|t| &t.subs)
+            .filter(|s| names.iter().any(|n| s.name.ends_with(&format!("_{n}"))))
+            .map(|s| s.spec.key.twist)
+            .collect();
+        (
+            twists.iter().sum::<f64>() / twists.len().max(1) as f64,
+            twists.len(),
+        )
+    }
+
+    #[test]
+    fn hand_shapes_follow_the_forearm_roll_in_families() {
+        // Open hands are made palm up far more than pointing and flat palm-down hands.
+        let (supine, n_supine) = mean_twist(&["open", "spread", "soft"]);
+        let (prone, n_prone) = mean_twist(&["point", "flat", "hook"]);
+        assert!(
+            n_supine >= 8 && n_prone >= 8,
+            "{n_supine} / {n_prone} sub-gestures"
+        );
+        eprintln!("mean roll: palm-up shapes {supine:.1}°, palm-down shapes {prone:.1}°");
+        assert!(
+            supine - prone >= 40.0,
+            "palm-up shapes at {supine:.1}°, palm-down ones at {prone:.1}°"
+        );
     }
 }

@@ -563,6 +563,16 @@ pub struct FrameOptions {
     /// library's median pose (a gesture the library lacks).
     #[serde(default = "Confidence::off")]
     pub confidence: Confidence,
+    /// How far a fully confident frame's pose goes from the median pose toward its
+    /// neighbours' (1: all the way). Less hedges where a library's neighbours are noisy,
+    /// as the tuning finds on some real captures; applies only while the confidence is on.
+    #[serde(default = "full_pull")]
+    pub pull: f32,
+}
+
+/// [`FrameOptions::pull`] of libraries stored before it existed.
+fn full_pull() -> f32 {
+    1.0
 }
 
 /// A frame's confidence from its nearest neighbour's distance d, in units of the fit's
@@ -577,15 +587,16 @@ pub struct Confidence {
 }
 
 impl Default for Confidence {
-    /// Measured against the class-wise distance scales of [`FrameFit`]: on the hard
-    /// generated set (seed 1) with its gesture types held out (`--cv label`) 1.5,3 keeps G
-    /// at −20.7 % (−28.5 % at 2,4, −34.2 % off) and costs nothing with files held out;
-    /// nearer thresholds lift the former further only by costing the latter (1,2.5: −11.8 %
-    /// but 49.7 % instead of 51.1 % leave-one-file-out, see README).
+    /// Measured against the class-wise distance scales of [`FrameFit`] on the hard
+    /// generated set (seeds 1 / 2, right hand): 1,4 gives G 4.1 % / 2.1 % with its gesture
+    /// types held out (`--cv label`) and 55.3 % / 54.7 % leave-one-file-out, against
+    /// 1.9 / −0.3 % and 54.7 / 53.9 % for 1.5,3 and −5.7 / −7.7 % with no fallback; nearer
+    /// thresholds lift the former only by costing the latter and the easy set (0.8,4:
+    /// 5.6 / 3.4 % but 4.25° instead of 4.17° there, see README).
     fn default() -> Self {
         Confidence {
-            near: 1.5,
-            far: 3.0,
+            near: 1.0,
+            far: 4.0,
         }
     }
 }
@@ -613,11 +624,17 @@ impl Confidence {
 }
 
 impl FrameOptions {
-    /// The tunable settings in a few words, e.g. `window 0.25 s, P/O/V 1/0.5/1, k 8, σ 0.05 s`.
+    /// The tunable settings in a few words, e.g. `window 0.25 s, P/O/V 1/0.5/1, k 8, σ 0.05 s`
+    /// (and `, pull 0.75` where the pull is less than 1).
     pub fn describe(&self) -> String {
         let w = &self.window;
+        let pull = if self.pull < 1.0 {
+            format!(", pull {}", self.pull)
+        } else {
+            String::new()
+        };
         format!(
-            "window {} s, P/O/V {}/{}/{}, k {}, σ {} s",
+            "window {} s, P/O/V {}/{}/{}, k {}, σ {} s{pull}",
             w.half_width_s,
             w.position_weight,
             w.orientation_weight,
@@ -637,6 +654,7 @@ impl Default for FrameOptions {
             restrict: FrameRestrict::None,
             stride: 2,
             confidence: Confidence::default(),
+            pull: 1.0,
         }
     }
 }
@@ -1087,10 +1105,23 @@ impl<B: Backend> FrameFit<B> {
     }
 
     /// The finger motion the first `k` neighbours of every frame give (averaged, weighted
-    /// by inverse distance, then smoothed over `smoothing_s`), `frames × joints` in the
-    /// working layout.
-    pub fn poses(&self, neighbours: &FrameNeighbours, k: usize, smoothing_s: f32) -> Vec<Quat> {
-        self.poses_at(neighbours, k, smoothing_s, &self.confidences(neighbours))
+    /// by inverse distance, drawn toward the median pose by the frame's confidence and
+    /// `pull` ([`FrameOptions::pull`]), then smoothed over `smoothing_s`), `frames × joints`
+    /// in the working layout.
+    pub fn poses(
+        &self,
+        neighbours: &FrameNeighbours,
+        k: usize,
+        smoothing_s: f32,
+        pull: f32,
+    ) -> Vec<Quat> {
+        self.poses_at(
+            neighbours,
+            k,
+            smoothing_s,
+            pull,
+            &self.confidences(neighbours),
+        )
     }
 
     /// [`FrameFit::poses`] with the frames' [`FrameFit::confidences`] given.
@@ -1099,12 +1130,14 @@ impl<B: Backend> FrameFit<B> {
         neighbours: &FrameNeighbours,
         k: usize,
         smoothing_s: f32,
+        pull: f32,
         confidences: &[f32],
     ) -> Vec<Quat> {
         let joints = self.frames.layout.joints.len();
         let n = neighbours.found.len();
         let mut rotations = vec![Quat::IDENTITY; n * joints];
-        let fall_back = self.options.confidence.is_on() && self.distance_scale > 0.0;
+        // Without a distance scale every frame is confident, but the pull still applies.
+        let fall_back = self.options.confidence.is_on();
         for (t, row) in neighbours.found.iter().enumerate() {
             let pose = &mut rotations[t * joints..(t + 1) * joints];
             average_pose(
@@ -1114,8 +1147,8 @@ impl<B: Backend> FrameFit<B> {
                 joints,
                 pose,
             );
-            if fall_back && !row.is_empty() {
-                let c = confidences[t];
+            let c = confidences[t] * pull.clamp(0.0, 1.0);
+            if fall_back && !row.is_empty() && c < 1.0 {
                 for (q, &m) in pose.iter_mut().zip(&self.fallback_pose) {
                     *q = slerp(m, *q, c);
                 }
@@ -1161,7 +1194,13 @@ impl<B: Backend> FrameFit<B> {
         votes.resize(take.segments.len(), Votes::default());
         let confidence = self.confidences(&neighbours);
         Ok(FrameEstimate {
-            rotations: self.poses_at(&neighbours, k, self.options.smoothing_s, &confidence),
+            rotations: self.poses_at(
+                &neighbours,
+                k,
+                self.options.smoothing_s,
+                self.options.pull,
+                &confidence,
+            ),
             confidence,
             votes,
         })

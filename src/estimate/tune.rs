@@ -68,6 +68,9 @@ pub struct Trial {
     pub window: WindowOptions,
     pub k: usize,
     pub smoothing_s: f32,
+    /// [`FrameOptions::pull`].
+    #[serde(default = "one")]
+    pub pull: f32,
     /// Mean finger joint angle to the truth, degrees.
     pub error_deg: f32,
     pub speed_ratio: f32,
@@ -104,12 +107,18 @@ impl FrameTuning {
     }
 }
 
+/// [`Trial::pull`] of tunings stored before it was tuned.
+fn one() -> f32 {
+    1.0
+}
+
 impl Trial {
-    /// Whether this trial is `options`' tunable settings (window, k, smoothing).
+    /// Whether this trial is `options`' tunable settings (window, k, smoothing, pull).
     pub fn tries(&self, options: &FrameOptions) -> bool {
         self.window == options.window
             && self.k == options.k
             && self.smoothing_s == options.smoothing_s
+            && self.pull == options.pull
     }
 }
 
@@ -131,6 +140,9 @@ fn candidate_windows(base: &WindowOptions) -> Vec<WindowOptions> {
 }
 const CANDIDATE_K: [usize; 3] = [4, 8, 16];
 const CANDIDATE_SMOOTHING_S: [f32; 3] = [0.0, 0.05, 0.1];
+/// Pulls tried ([`FrameOptions::pull`]; only while the confidence is on, since the pull
+/// draws toward the fallback pose).
+const CANDIDATE_PULL: [f32; 3] = [1.0, 0.75, 0.5];
 
 /// Tunes the per-frame method on the segments of `index`'s hand that `keeps` keeps (a
 /// cross-validation fold tunes on its own kept segments only, so its choice never sees
@@ -240,20 +252,30 @@ pub fn tune_frames<B: Backend>(
             tuning.mean_pose_deg = (sum / n.max(1) as f64) as f32;
         }
         let found = fit.neighbours_of_rows(backend, &scored, &exclude, k_max)?;
-        // The (k, σ) trials read the same neighbours: score them in parallel, kept in order.
-        let settings: Vec<(usize, f32)> = CANDIDATE_K
+        // The (k, σ, pull) trials read the same neighbours: score them in parallel, kept in
+        // order.
+        let pulls: &[f32] = if base.confidence.is_on() {
+            &CANDIDATE_PULL
+        } else {
+            &CANDIDATE_PULL[..1]
+        };
+        let settings: Vec<(usize, f32, f32)> = CANDIDATE_K
             .iter()
-            .flat_map(|&k| CANDIDATE_SMOOTHING_S.iter().map(move |&s| (k, s)))
+            .flat_map(|&k| {
+                CANDIDATE_SMOOTHING_S
+                    .iter()
+                    .flat_map(move |&s| pulls.iter().map(move |&p| (k, s, p)))
+            })
             .collect();
         let trials: Vec<Trial> = settings
             .par_iter()
-            .map(|&(k, smoothing_s)| {
+            .map(|&(k, smoothing_s, pull)| {
                 let (mut sum, mut n, mut turned) = (0.0f64, 0usize, 0.0f64);
                 let mut at = 0;
                 for ((_, rows), truth) in spans.iter().zip(&truths) {
                     let part = found.slice(at, rows.len());
                     at += rows.len();
-                    let predicted = fit.poses(&part, k, smoothing_s);
+                    let predicted = fit.poses(&part, k, smoothing_s, pull);
                     let (s, c) = finger_error(&predicted, truth);
                     sum += s;
                     n += c;
@@ -263,6 +285,7 @@ pub fn tune_frames<B: Backend>(
                     window,
                     k,
                     smoothing_s,
+                    pull,
                     error_deg: (sum / n.max(1) as f64) as f32,
                     speed_ratio: if true_turning > 0.0 {
                         (turned / true_turning) as f32
@@ -276,10 +299,19 @@ pub fn tune_frames<B: Backend>(
     }
     let untuned = tuning.trials.iter().find(|t| t.tries(&base)).copied();
     if let Some(best) = choose(&tuning.trials, untuned, options) {
+        let less: Vec<Trial> = tuning
+            .trials
+            .iter()
+            .copied()
+            .filter(|t| t.pull < 1.0)
+            .collect();
+        let pulled = most_accurate_lively(&less, options.speed_range);
+        let best = choose_pull(best, pulled, options);
         tuning.chosen = FrameOptions {
             window: best.window,
             k: best.k,
             smoothing_s: best.smoothing_s,
+            pull: best.pull,
             ..base
         };
     }
@@ -328,11 +360,13 @@ pub fn tune_library_file<B: Backend>(
     Ok(tunings)
 }
 
-/// The most accurate trial whose speed ratio is in range; when none is, the one whose
-/// speed ratio is closest to the range (a frozen or jittering hand is not a choice). The
-/// `untuned` trial, when lively, stays unless the best beats it by the margin.
+/// Among the full-pull trials, the most accurate whose speed ratio is in range; when none
+/// is, the one whose speed ratio is closest to the range (a frozen or jittering hand is not
+/// a choice). The `untuned` trial, when lively, stays unless the best beats it by the
+/// margin.
 fn choose(trials: &[Trial], untuned: Option<Trial>, options: &TuneOptions) -> Option<Trial> {
-    let best = most_accurate_lively(trials, options.speed_range)?;
+    let full: Vec<Trial> = trials.iter().copied().filter(|t| t.pull >= 1.0).collect();
+    let best = most_accurate_lively(&full, options.speed_range)?;
     match untuned {
         Some(u)
             if (options.speed_range.0..=options.speed_range.1).contains(&u.speed_ratio)
@@ -341,6 +375,22 @@ fn choose(trials: &[Trial], untuned: Option<Trial>, options: &TuneOptions) -> Op
             Some(u)
         }
         _ => Some(best),
+    }
+}
+
+/// The chosen full-pull trial, or `pulled` (the most accurate lively trial with less pull)
+/// where that is lively and beats it by the margin: a second, single comparison, so that
+/// the pull adds no noise of its own to the choice among the other settings.
+fn choose_pull(best: Trial, pulled: Option<Trial>, options: &TuneOptions) -> Trial {
+    let (lo, hi) = options.speed_range;
+    match pulled {
+        Some(p)
+            if (lo..=hi).contains(&p.speed_ratio)
+                && p.error_deg < best.error_deg * (1.0 - options.margin) =>
+        {
+            p
+        }
+        _ => best,
     }
 }
 
@@ -482,6 +532,7 @@ mod tests {
             window: WindowOptions::default(),
             k: 8,
             smoothing_s: 0.0,
+            pull: 1.0,
             error_deg,
             speed_ratio,
         }
@@ -503,6 +554,27 @@ mod tests {
         // An untuned setting that freezes the hands goes whatever its error.
         let still = [trial(6.0, 0.9), trial(5.9, 0.4)];
         assert_eq!(choose(&still, Some(still[1]), &options), Some(still[0]));
+    }
+
+    #[test]
+    fn less_pull_is_taken_only_when_lively_and_better_by_the_margin() {
+        let options = TuneOptions::default();
+        let pulled = |error_deg: f32, speed_ratio: f32| Trial {
+            pull: 0.5,
+            ..trial(error_deg, speed_ratio)
+        };
+        let first = trial(10.0, 1.0);
+        // 4 % better: taken; 2 % better: not; better but frozen: not; none: the first.
+        assert_eq!(
+            choose_pull(first, Some(pulled(9.6, 0.8)), &options),
+            pulled(9.6, 0.8)
+        );
+        assert_eq!(choose_pull(first, Some(pulled(9.8, 0.8)), &options), first);
+        assert_eq!(choose_pull(first, Some(pulled(8.0, 0.5)), &options), first);
+        assert_eq!(choose_pull(first, None, &options), first);
+        // The first stage never picks a pulled trial, however accurate.
+        let trials = [trial(6.0, 1.0), pulled(4.0, 1.0)];
+        assert_eq!(choose(&trials, None, &options), Some(trials[0]));
     }
 
     #[test]
