@@ -328,7 +328,7 @@ pub struct MethodArgs {
     /// Per-frame method: a frame whose nearest library frame is NEAR times the typical
     /// held-out distance of that frame's class (passive, or its gesture type) or closer
     /// keeps its neighbours' pose; from there to FAR times it is drawn to the library's
-    /// median pose (a gesture the library lacks). `0,0`: off [default: 1,4].
+    /// median pose (a gesture the library lacks). `0,0`: off [default: 0.8,5].
     #[arg(long, value_delimiter = ',', num_args = 1, value_name = "NEAR,FAR")]
     pub frames_confidence: Vec<f32>,
     /// Per-frame method: how far a fully confident frame goes from the median pose toward
@@ -415,7 +415,7 @@ impl MethodArgs {
                             far: *far,
                         }
                     }
-                    c => bail!("--frames-confidence {c:?}: expected NEAR,FAR (e.g. 1,4)"),
+                    c => bail!("--frames-confidence {c:?}: expected NEAR,FAR (e.g. 0.8,5)"),
                 },
                 pull,
             },

@@ -588,15 +588,15 @@ pub struct Confidence {
 
 impl Default for Confidence {
     /// Measured against the class-wise distance scales of [`FrameFit`] on the hard
-    /// generated set (seeds 1 / 2, right hand): 1,4 gives G 4.1 % / 2.1 % with its gesture
-    /// types held out (`--cv label`) and 55.3 % / 54.7 % leave-one-file-out, against
-    /// 1.9 / −0.3 % and 54.7 / 53.9 % for 1.5,3 and −5.7 / −7.7 % with no fallback; nearer
-    /// thresholds lift the former only by costing the latter and the easy set (0.8,4:
-    /// 5.6 / 3.4 % but 4.25° instead of 4.17° there, see README).
+    /// generated set (seeds 1–4, right hand): 0.8,5 gives G 4.0 / 2.2 / −0.4 / 1.2 % with
+    /// its gesture types held out (`--cv label`; −5.7 / −7.7 / −8.4 / −6.1 % with no
+    /// fallback) and 55.3 / 55.2 / 46.0 / 53.4 % leave-one-file-out, against 1.9 / −0.3 /
+    /// −4.6 / −1.9 % and 54.7 / 53.9 / 44.9 / 53.3 % for the earlier 1.5,3, at no cost on
+    /// the easy set (4.14° both hands, as 1.5,3); see README.
     fn default() -> Self {
         Confidence {
-            near: 1.0,
-            far: 4.0,
+            near: 0.8,
+            far: 5.0,
         }
     }
 }
