@@ -333,7 +333,7 @@ pub struct MethodArgs {
     pub frames_confidence: Vec<f32>,
     /// Per-frame method: how far a fully confident frame goes from the median pose toward
     /// its neighbours' pose, 0 to 1 [untuned: 1]. Less hedges where the library's neighbours
-    /// are noisy; the tuning tries 1 and 0.75.
+    /// are noisy; the tuning tries 1, 0.75 and 0.5.
     #[arg(long, value_name = "0..1")]
     pub frames_pull: Option<f32>,
     /// Per-frame method: every n-th library frame is a reference.
