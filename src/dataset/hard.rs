@@ -11,7 +11,7 @@ use super::gestures::{
 use super::ik::ArmGeometry;
 use super::plan::{ArmDelta, ArmKey, HandPlan, MoveKind, TakePlan, Track};
 use super::skeleton::humanoid_skeleton;
-use super::takes::{idle_drift, new_body, new_hand};
+use super::takes::{idle_drift, new_body, new_hand, pick};
 use crate::rng::Rng;
 use glam::{DQuat, DVec3};
 use std::f64::consts::TAU;
@@ -313,16 +313,7 @@ fn motion_steps(rng: &mut Rng, motion: Motion) -> Vec<Step> {
 /// the thumb–index gap it closes to (rings and pinches).
 fn random_shape(rng: &mut Rng, twist: f64) -> (HandPose, &'static str, Option<f64>) {
     let weights = PREFERRED_TWIST.map(|p| (-0.5 * ((twist - p) / SHAPE_TWIST_SIGMA).powi(2)).exp());
-    let mut u = rng.next_f64() * weights.iter().sum::<f64>();
-    let mut i = weights.len() - 1;
-    for (k, &w) in weights.iter().enumerate() {
-        if u < w {
-            i = k;
-            break;
-        }
-        u -= w;
-    }
-    let (shape, name) = SHAPES[i];
+    let (shape, name) = SHAPES[pick(rng, &weights)];
     let pose = pose_jitter(rng, shape.pose(), 8.0);
     let gap = matches!(shape, Shape::Ok | Shape::Pinch).then(|| rng.range_f64(1.2, 2.4));
     (pose, name, gap)

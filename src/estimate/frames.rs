@@ -570,8 +570,8 @@ pub struct FrameOptions {
     pub pull: f32,
 }
 
-/// [`FrameOptions::pull`] of libraries stored before it existed.
-fn full_pull() -> f32 {
+/// [`FrameOptions::pull`] (and a tuning trial's) of libraries stored before it existed.
+pub(crate) fn full_pull() -> f32 {
     1.0
 }
 

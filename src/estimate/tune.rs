@@ -69,7 +69,7 @@ pub struct Trial {
     pub k: usize,
     pub smoothing_s: f32,
     /// [`FrameOptions::pull`].
-    #[serde(default = "one")]
+    #[serde(default = "super::frames::full_pull")]
     pub pull: f32,
     /// Mean finger joint angle to the truth, degrees.
     pub error_deg: f32,
@@ -105,11 +105,6 @@ impl FrameTuning {
     pub fn chosen_trial(&self) -> Option<&Trial> {
         self.trials.iter().find(|t| t.tries(&self.chosen))
     }
-}
-
-/// [`Trial::pull`] of tunings stored before it was tuned.
-fn one() -> f32 {
-    1.0
 }
 
 impl Trial {
